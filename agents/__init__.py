@@ -1,0 +1,1 @@
+"""agents: learning code (MADDPG) for weldcell."""

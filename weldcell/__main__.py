@@ -1,0 +1,5 @@
+import sys
+
+from weldcell.cli import main
+
+sys.exit(main())
