@@ -1,0 +1,1 @@
+"""Adapters from the dm_control task to PettingZoo (per robot) and Gymnasium (joint action)."""

@@ -1,0 +1,53 @@
+"""Gymnasium env with the joint action of all robots (``weldcell/WeldCell-v0``)."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from weldcell.envs._common import CellAdapter
+
+
+class WeldCellEnv(CellAdapter, gymnasium.Env):
+    """One agent controlling every robot.
+
+    Observation: all robots' local observations, flattened (n * obs_dim,).
+    Action: (2n,) forces (ux, uy) per robot in scene order, in [-1, 1].
+    Reward: the sum of the robots' rewards (eq. 2); ``info["rewards"]`` has them per robot.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, scene="paper", render_mode: str | None = None, **task_options) -> None:
+        self._init_cell(scene, render_mode, task_options)
+        self.observation_space = spaces.Box(-self.task.observation_bound, self.task.observation_bound, (self.n_robots * self.obs_size,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (2 * self.n_robots,), np.float32)
+
+    def _info(self, rewards: np.ndarray | None = None) -> dict:
+        t = self.task
+        info = {
+            "arcs_welded": t.state.arcs_welded,
+            "robot_arc": t.state.robot_arc.copy(),
+            "obstacle_collision": t.obstacle_hit.copy(),
+            "robot_collision": t.robot_hit.copy(),
+            "path_length_m": t.path_length_m.copy(),
+        }
+        if rewards is not None:
+            info["rewards"] = np.asarray(rewards, float).copy()
+        return info
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._seed(seed)
+        timestep = self.environment.reset()
+        self._record_trails(reset=True)
+        return timestep.observation["local"].reshape(-1), self._info()
+
+    def step(self, action):
+        timestep = self.environment.step(action)
+        self._record_trails()
+        terminated = bool(timestep.last() and timestep.discount == 0.0)
+        truncated = bool(timestep.last() and not terminated)
+        reward = float(np.sum(timestep.reward))
+        return timestep.observation["local"].reshape(-1), reward, terminated, truncated, self._info(timestep.reward)

@@ -1,0 +1,123 @@
+"""The Physics subclass: named robot quantities and eq. (1)'s velocity saturation.
+
+Eq. (1) is a double integrator, p' = v, v' = u with u, v in [-1, 1] per axis.
+MuJoCo gives p' = v, m v' = u (mass 1 kg, force motors with ctrlrange -1..1)
+but has no velocity limit, so :meth:`WeldPhysics.step` enforces it:
+
+- an axis at its limit whose force pushes further out gets no force (the
+  per-substep clamp would remove that push anyway);
+- the control step is split at the substep where the next axis would reach
+  its limit, and velocities are clipped at each split.
+
+Without contacts this is the same as clipping after every physics substep
+(``tests/test_physics.py`` checks it against that loop), but it costs one or
+two ``mj_step(nstep=...)`` calls per control step instead of ``nstep`` Python
+iterations. MuJoCo's default contacts are inelastic, so they do not push a
+speed past the limit between splits.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+from dm_control import mujoco as dm_mujoco
+from dm_control.mujoco import wrapper
+
+from weldcell.scene import Scene
+
+
+class WeldPhysics(dm_mujoco.Physics):
+    """dm_control Physics with robot positions and velocities by name, and saturation."""
+
+    velocity_limit_mps: float = 1.0
+    """Per-axis speed limit of eq. (1)."""
+
+    @classmethod
+    def from_scene(cls, scene: Scene, velocity_limit_mps: float = 1.0) -> WeldPhysics:
+        physics = cls.from_model(wrapper.MjModel(scene.compile()))
+        physics.bind_scene(scene, velocity_limit_mps)
+        return physics
+
+    def bind_scene(self, scene: Scene, velocity_limit_mps: float = 1.0) -> None:
+        """Cache the index arrays the hot path needs (robot order = scene order)."""
+        m = self.model.ptr
+        self.scene = scene
+        self.velocity_limit_mps = float(velocity_limit_mps)
+        qadr, dadr, act = [], [], []
+        for robot in scene.robots:
+            body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.name)
+            joints = [j for j in range(m.njnt) if m.jnt_bodyid[j] == body]
+            joints.sort(key=lambda j: int(np.argmax(np.abs(m.jnt_axis[j]))))  # x first, then y
+            for j in joints:
+                qadr.append(m.jnt_qposadr[j])
+                dadr.append(m.jnt_dofadr[j])
+                act.append(int(np.flatnonzero((m.actuator_trnid[:, 0] == j) & (m.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT))[0]))
+        self._qadr = np.array(qadr, np.int64)
+        self._dadr = np.array(dadr, np.int64)
+        self._act = np.array(act, np.int64)
+        # Slide joints are zero at the body's position in the file.
+        self._origin = np.array([r.start for r in scene.robots], float).reshape(-1)
+        self._u = np.zeros(len(act))
+        self._raw_model = m
+        self._raw_data = self.data.ptr
+        self._qpos = self._raw_data.qpos
+        self._qvel = self._raw_data.qvel
+
+    # --- named quantities --------------------------------------------------
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.scene.robots)
+
+    def robot_positions(self) -> np.ndarray:
+        """(n, 2) robot centres in metres."""
+        return (self._origin + self._qpos[self._qadr]).reshape(-1, 2)
+
+    def robot_velocities(self) -> np.ndarray:
+        """(n, 2) robot velocities in m/s."""
+        return self._qvel[self._dadr].reshape(-1, 2)
+
+    def set_robot_positions(self, positions: np.ndarray, robots: np.ndarray | None = None) -> None:
+        """Place robots (all, or those in ``robots``) at (len, 2) positions."""
+        idx = np.arange(self.n_robots) if robots is None else np.asarray(robots)
+        cols = np.stack([2 * idx, 2 * idx + 1], axis=1).reshape(-1)
+        self._qpos[self._qadr[cols]] = np.asarray(positions, float).reshape(-1) - self._origin[cols]
+
+    def set_robot_velocities(self, velocities: np.ndarray, robots: np.ndarray | None = None) -> None:
+        idx = np.arange(self.n_robots) if robots is None else np.asarray(robots)
+        cols = np.stack([2 * idx, 2 * idx + 1], axis=1).reshape(-1)
+        self._qvel[self._dadr[cols]] = np.asarray(velocities, float).reshape(-1)
+
+    def set_robot_forces(self, forces: np.ndarray) -> None:
+        """Desired forces (n, 2) or (2n,), already within [-1, 1]; applied by :meth:`step`."""
+        self._u[:] = np.asarray(forces, float).reshape(-1)
+
+    def set_control(self, control) -> None:  # dm_control's name for the same thing
+        self.set_robot_forces(control)
+
+    # --- stepping ----------------------------------------------------------
+
+    def step(self, nstep: int = 1) -> None:
+        """Advance ``nstep`` physics substeps with |v| <= velocity_limit_mps per axis."""
+        m, d = self._raw_model, self._raw_data
+        qvel, dadr, u, vmax = self._qvel, self._dadr, self._u, self.velocity_limit_mps
+        dt = m.opt.timestep
+        remaining = nstep
+        while remaining > 0:
+            v = qvel[dadr]
+            force = np.where((np.abs(v) >= vmax) & (u * v > 0), 0.0, u)
+            # Substeps until the next axis would reach the limit under its own force.
+            pushing = force != 0.0
+            chunk = remaining
+            if pushing.any():
+                f = force[pushing]
+                to_limit = (np.copysign(vmax, f) - v[pushing]) / (f * dt)
+                chunk = min(remaining, max(1, math.ceil(float(to_limit.min()))))
+            d.ctrl[self._act] = force
+            mujoco.mj_step(m, d, chunk)
+            qvel[dadr] = np.clip(qvel[dadr], -vmax, vmax)
+            remaining -= chunk
+        # Derived quantities (xpos, contacts) for rendering and sensors, at the new state.
+        mujoco.mj_kinematics(m, d)

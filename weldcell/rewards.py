@@ -1,0 +1,81 @@
+"""The paper's rewards, eqs. (2)-(5), as plain functions of positions and states.
+
+Per robot i and control step (eq. 2)::
+
+    r_i = k1 * r_w + k2 * r_d + k3 * r_c
+
+- r_w (eq. 3): 1 while robot i is welding, else 0.
+- r_d (eq. 4): printed, the formula is garbled (taken literally it rewards
+  distance). Our reading, which is what the text says it is for ("yield each
+  free robot to find the nearest unsoldered welds"): 0 for a robot that is
+  welding (hence 0 for everyone when all robots weld); for a free robot,
+  minus the distance to the start of the nearest arc that is neither welded
+  nor being welded, or 0 when no such arc is left. The paper's sigma only
+  guards a division by zero, which this reading does not have.
+- r_c (eq. 5): -1 when ||p_i - p_Ok|| <= D_i + D_m for some obstacle k. The
+  paper also asks for no robot-robot collision: with
+  ``robot_collision_penalty`` (on by default) a further -1 when
+  ||p_i - p_j|| <= D_i + D_j for some other robot j. So r_c is in {0, -1, -2}.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+WEIGHT_PRESETS: dict[str, tuple[float, float, float]] = {
+    "equal": (1.0, 1.0, 1.0),
+    "weld": (5.0, 1.0, 1.0),
+    "distance": (1.0, 5.0, 1.0),
+    "collision": (1.0, 1.0, 5.0),
+}
+"""The paper's four weight sets (k1, k2, k3), section 4 and Fig. 1B."""
+
+
+def welding_reward(welding: np.ndarray) -> np.ndarray:
+    """Eq. (3): (n,) 1.0 where robot i is welding."""
+    return welding.astype(np.float64)
+
+
+def distance_reward(positions: np.ndarray, welding: np.ndarray, claimable: np.ndarray, arc_starts: np.ndarray) -> np.ndarray:
+    """Eq. (4), our reading: minus the distance of each free robot to its nearest claimable arc start.
+
+    positions (n, 2) m; welding (n,) bool; claimable (m,) bool (neither welded
+    nor being welded); arc_starts (m, 2) m. Returns (n,) <= 0.
+    """
+    reward = np.zeros(len(positions))
+    free = ~welding
+    if not free.any() or not claimable.any():
+        return reward
+    starts = arc_starts[claimable]
+    dist = np.linalg.norm(positions[free, None, :] - starts[None, :, :], axis=2)
+    reward[free] = -dist.min(axis=1)
+    return reward
+
+
+def obstacle_contacts(positions: np.ndarray, robot_radii: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(n,) bool: ||p_i - p_Ok|| <= D_i + D_m for some obstacle k (the test of eq. 5)."""
+    if len(centers) == 0:
+        return np.zeros(len(positions), bool)
+    dist = np.linalg.norm(positions[:, None, :] - centers[None, :, :], axis=2)
+    return np.any(dist <= robot_radii[:, None] + radii[None, :], axis=1)
+
+
+def robot_contacts(positions: np.ndarray, robot_radii: np.ndarray) -> np.ndarray:
+    """(n,) bool: ||p_i - p_j|| <= D_i + D_j for some other robot j."""
+    dist = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=2)
+    np.fill_diagonal(dist, np.inf)
+    return np.any(dist <= robot_radii[:, None] + robot_radii[None, :], axis=1)
+
+
+def collision_reward(obstacle_hit: np.ndarray, robot_hit: np.ndarray, robot_collision_penalty: bool = True) -> np.ndarray:
+    """Eq. (5), plus the optional robot-robot term: (n,) in {0, -1, -2}."""
+    reward = -obstacle_hit.astype(np.float64)
+    if robot_collision_penalty:
+        reward -= robot_hit
+    return reward
+
+
+def total_reward(weights: tuple[float, float, float], r_w: np.ndarray, r_d: np.ndarray, r_c: np.ndarray) -> np.ndarray:
+    """Eq. (2): k1 r_w + k2 r_d + k3 r_c, per robot."""
+    k1, k2, k3 = weights
+    return k1 * r_w + k2 * r_d + k3 * r_c

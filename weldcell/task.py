@@ -1,0 +1,261 @@
+"""The welding Task (dm_control style) and :func:`load`.
+
+Data path per control step::
+
+    action -> before_step (validate, clip, ignore welding robots)
+           -> WeldPhysics.step (substeps, eq. 1 saturation)
+           -> after_step: welding.advance / welding.capture, snap welders to their seams,
+              collisions and path length, rewards eqs. (2)-(5)
+           -> get_observation (local rows + per-step extras)
+
+``control.Environment`` owns the time limit: truncation at 200 steps keeps
+discount 1; welding every arc is a real terminal state with discount 0.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_env import specs
+
+from weldcell import rewards, welding
+from weldcell.errors import ActionError, OptionError
+from weldcell.observations import LocalObserver
+from weldcell.physics import WeldPhysics
+from weldcell.scene import Scene, load_scene
+
+
+@dataclass
+class TaskConfig:
+    """Every task option; each is a keyword of :func:`weldcell.load` and a CLI flag."""
+
+    weights: tuple[float, float, float] | str = (1.0, 1.0, 1.0)
+    """Reward weights (k1, k2, k3) of eq. (2), or a preset name: equal, weld, distance, collision."""
+    capture_radius_m: float = 0.05
+    """A free robot starts welding an arc when its centre is this close to the arc's start."""
+    weld_speed_mps: float = 0.1
+    """Constant speed along the seam while welding (assumption 1)."""
+    sensing_radius_m: float = 0.5
+    """Neighbours and obstacles farther than this are masked out of a robot's observation."""
+    start_jitter_m: float = 0.0
+    """Each episode, robots start uniformly within +-this of their file position (per axis)."""
+    time_limit_steps: int = 200
+    """Episode length in control steps before truncation (the paper's 200 step iterations)."""
+    control_timestep_s: float = 0.1
+    """Seconds per control step; the physics timestep (0.01 s in the bundled scenes) divides it."""
+    robot_collision_penalty: bool = True
+    """Add -1 to r_c (eq. 5) when a robot touches another robot."""
+    velocity_limit_mps: float = 1.0
+    """Per-axis speed limit of eq. (1)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.weights, str):
+            if self.weights not in rewards.WEIGHT_PRESETS:
+                raise OptionError(
+                    f"weights={self.weights!r} is not a preset; use one of {', '.join(rewards.WEIGHT_PRESETS)} or k1,k2,k3"
+                )
+            self.weights = rewards.WEIGHT_PRESETS[self.weights]
+        try:
+            weights = tuple(float(w) for w in self.weights)
+        except (TypeError, ValueError):
+            raise OptionError(f"weights={self.weights!r}: give three numbers k1,k2,k3 or a preset name") from None
+        if len(weights) != 3 or not all(np.isfinite(weights)):
+            raise OptionError(f"weights={self.weights!r}: give three finite numbers k1,k2,k3")
+        self.weights = weights
+        for name in ("capture_radius_m", "weld_speed_mps", "control_timestep_s", "velocity_limit_mps"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+                raise OptionError(f"{name}={value!r}: must be a positive number")
+        for name in ("sensing_radius_m", "start_jitter_m"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise OptionError(f"{name}={value!r}: must be a number >= 0")
+        if not isinstance(self.time_limit_steps, int) or self.time_limit_steps < 1:
+            raise OptionError(f"time_limit_steps={self.time_limit_steps!r}: must be a whole number >= 1")
+
+    @classmethod
+    def from_options(cls, **options) -> TaskConfig:
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(options) - set(names))
+        if unknown:
+            raise OptionError(f"unknown task option(s) {', '.join(unknown)}; the options are {', '.join(names)}")
+        return cls(**options)
+
+
+class WeldingTask(base.Task):
+    """Multi-robot arc welding: the state machine, rewards and local observations."""
+
+    def __init__(self, scene: Scene, config: TaskConfig | None = None, random=None) -> None:
+        super().__init__(random=random)
+        self.scene = scene
+        self.config = config or TaskConfig()
+        self.n_robots, self.n_arcs = len(scene.robots), len(scene.arcs)
+        self.geometry = welding.ArcGeometry.from_arcs(scene.arcs)
+        self.robot_radii = np.array([r.radius_m for r in scene.robots])
+        self.robot_starts = np.array([r.start for r in scene.robots], float)
+        self.obstacle_centers = np.array([o.center for o in scene.obstacles], float).reshape(-1, 2)
+        self.obstacle_radii = np.array([o.radius_m for o in scene.obstacles], float)
+        self.observer = LocalObserver(
+            self.geometry, self.robot_radii, self.obstacle_centers, self.obstacle_radii, self.config.sensing_radius_m
+        )
+        self.state = welding.WeldState.initial(self.n_robots, self.n_arcs)
+        # Every observation entry is a position in [-1, 1] m, a difference of two (<= 2 m), a speed or a
+        # difference of speeds, a 0/1 flag or a radius, so this bound holds (adapters' Box spaces).
+        speed = max(self.config.velocity_limit_mps, self.config.weld_speed_mps)
+        self.observation_bound = float(2.0 * max(1.0, speed) + max(1.0, *self.robot_radii, *self.obstacle_radii, 0.0))
+        self._zero = np.zeros(self.n_robots)
+        self._reset_episode_stats(self.robot_starts)
+
+    # --- episode ------------------------------------------------------------
+
+    def _reset_episode_stats(self, positions: np.ndarray) -> None:
+        self.state = welding.WeldState.initial(self.n_robots, self.n_arcs)
+        self.positions = positions.copy()
+        self.velocities = np.zeros_like(positions)
+        self.path_length_m = np.zeros(self.n_robots)
+        self.obstacle_hit = np.zeros(self.n_robots, bool)
+        self.robot_hit = np.zeros(self.n_robots, bool)
+        self.reward_terms = {"weld": self._zero, "distance": self._zero, "collision": self._zero}
+        self.rewards = self._zero
+        self.events: list[tuple[str, int, int]] = []
+        """(kind, robot, arc) with kind 'capture' or 'weld', for this step."""
+
+    def initialize_episode(self, physics: WeldPhysics) -> None:
+        positions = self._jittered_starts()
+        physics.set_robot_positions(positions)
+        physics.set_robot_velocities(np.zeros_like(positions))
+        physics.set_robot_forces(np.zeros(2 * self.n_robots))
+        self._reset_episode_stats(positions)
+        super().initialize_episode(physics)
+
+    def _jittered_starts(self) -> np.ndarray:
+        jitter = self.config.start_jitter_m
+        if jitter == 0:
+            return self.robot_starts.copy()
+        lim = 1.0 - self.robot_radii[:, None]
+        for _ in range(100):
+            p = np.clip(self.robot_starts + self.random.uniform(-jitter, jitter, self.robot_starts.shape), -lim, lim)
+            if not (
+                rewards.obstacle_contacts(p, self.robot_radii, self.obstacle_centers, self.obstacle_radii).any()
+                or rewards.robot_contacts(p, self.robot_radii).any()
+            ):
+                return p
+        raise OptionError(f"start_jitter_m={jitter}: could not place the robots without overlap in 100 tries; use less jitter")
+
+    # --- step ---------------------------------------------------------------
+
+    def before_step(self, action, physics: WeldPhysics) -> None:
+        u = np.asarray(action, dtype=np.float64)
+        if u.size != 2 * self.n_robots or u.ndim > 2:
+            raise ActionError(
+                f"action has shape {u.shape}; expected ({2 * self.n_robots},) or ({self.n_robots}, 2): "
+                "one (ux, uy) force per robot, in scene order"
+            )
+        u = u.reshape(-1)
+        if not np.isfinite(u).all():
+            raise ActionError(f"action contains NaN or inf ({u.tolist()}); every force must be a finite number in [-1, 1]")
+        u = np.clip(u, -1.0, 1.0)
+        # Welding robots move along the seam on their own (assumption 1): their actions are ignored.
+        u.reshape(-1, 2)[self.state.robot_arc != welding.FREE] = 0.0
+        physics.set_robot_forces(u)
+
+    def after_step(self, physics: WeldPhysics) -> None:
+        cfg, state, g = self.config, self.state, self.geometry
+        positions = physics.robot_positions()
+        events = [("weld", r, a) for r, a in welding.advance(state, g, cfg.control_timestep_s, cfg.weld_speed_mps)]
+        finished = [r for _, r, _ in events]
+        if finished:
+            # Free again, standing still at the end point.
+            positions[finished] = g.ends[[a for _, _, a in events]]
+            physics.set_robot_positions(positions[finished], finished)
+            physics.set_robot_velocities(np.zeros((len(finished), 2)), finished)
+        captured = welding.capture(state, g, positions, cfg.capture_radius_m)
+        events += [("capture", r, a) for r, a in captured]
+        welders = np.flatnonzero(state.robot_arc != welding.FREE)
+        if welders.size:
+            # Welders ride their seam exactly: snap to the point given by progress, at weld speed.
+            arcs = state.robot_arc[welders]
+            positions[welders] = g.point(arcs, state.arc_progress[arcs])
+            physics.set_robot_positions(positions[welders], welders)
+            physics.set_robot_velocities(g.directions[arcs] * cfg.weld_speed_mps, welders)
+        self.events = events
+        self.path_length_m = self.path_length_m + np.linalg.norm(positions - self.positions, axis=1)
+        self.positions = positions
+        self.velocities = physics.robot_velocities()
+
+        # Rewards, eqs. (2)-(5).
+        self.obstacle_hit = rewards.obstacle_contacts(positions, self.robot_radii, self.obstacle_centers, self.obstacle_radii)
+        self.robot_hit = rewards.robot_contacts(positions, self.robot_radii)
+        is_welding = state.robot_arc != welding.FREE
+        r_w = rewards.welding_reward(is_welding)
+        r_d = rewards.distance_reward(positions, is_welding, welding.claimable(state), g.starts)
+        r_c = rewards.collision_reward(self.obstacle_hit, self.robot_hit, cfg.robot_collision_penalty)
+        self.reward_terms = {"weld": r_w, "distance": r_d, "collision": r_c}
+        self.rewards = rewards.total_reward(cfg.weights, r_w, r_d, r_c)
+
+    def get_reward(self, physics: WeldPhysics) -> np.ndarray:
+        return self.rewards
+
+    def get_reward_spec(self) -> specs.Array:
+        return specs.Array((self.n_robots,), np.float64, name="reward")
+
+    def get_termination(self, physics: WeldPhysics) -> float | None:
+        return 0.0 if self.state.all_welded else None
+
+    def action_spec(self, physics: WeldPhysics) -> specs.BoundedArray:
+        return specs.BoundedArray((2 * self.n_robots,), np.float64, -1.0, 1.0, name="forces (ux, uy) per robot")
+
+    def get_observation(self, physics: WeldPhysics) -> collections.OrderedDict:
+        s = self.state
+        return collections.OrderedDict(
+            local=self.observer(self.positions, self.velocities, s),
+            arc_status=s.arc_status.copy(),
+            robot_arc=s.robot_arc.copy(),
+            obstacle_collision=self.obstacle_hit.copy(),
+            robot_collision=self.robot_hit.copy(),
+            path_length_m=self.path_length_m.copy(),
+        )
+
+    def observation_spec(self, physics: WeldPhysics) -> collections.OrderedDict:
+        n, m = self.n_robots, self.n_arcs
+        return collections.OrderedDict(
+            local=specs.Array((n, self.observer.size), np.float32, name="local"),
+            arc_status=specs.Array((m,), np.int64, name="arc_status"),
+            robot_arc=specs.Array((n,), np.int64, name="robot_arc"),
+            obstacle_collision=specs.Array((n,), bool, name="obstacle_collision"),
+            robot_collision=specs.Array((n,), bool, name="robot_collision"),
+            path_length_m=specs.Array((n,), np.float64, name="path_length_m"),
+        )
+
+
+def make_task(scene: str | Path | Scene = "paper", seed=None, **task_options) -> tuple[WeldPhysics, WeldingTask]:
+    scene = load_scene(scene)
+    config = TaskConfig.from_options(**task_options)
+    physics = WeldPhysics.from_scene(scene, config.velocity_limit_mps)
+    substeps = config.control_timestep_s / physics.timestep()
+    if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
+        raise OptionError(
+            f"control_timestep_s={config.control_timestep_s} is not a whole multiple of the scene's physics "
+            f"timestep {physics.timestep()} s ({scene.label} <option timestep>); pick a multiple"
+        )
+    return physics, WeldingTask(scene, config, random=seed)
+
+
+def load(scene: str | Path | Scene = "paper", seed=None, **task_options) -> control.Environment:
+    """A dm_control ``control.Environment`` for a scene, like ``dm_control.suite.load``.
+
+    ``scene`` is a bundled name (``"paper"``, ``"paper_b"``), a path to an MJCF
+    file, or a :class:`Scene`. ``seed`` seeds the start jitter. Keyword options
+    are the fields of :class:`TaskConfig`.
+    """
+    physics, task = make_task(scene, seed, **task_options)
+    cfg = task.config
+    # Half a step short of the limit so float rounding never adds a step.
+    time_limit = (cfg.time_limit_steps - 0.5) * cfg.control_timestep_s
+    return control.Environment(physics, task, time_limit=time_limit, control_timestep=cfg.control_timestep_s)
