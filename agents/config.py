@@ -1,0 +1,183 @@
+"""Learner configuration and the two presets (``paper`` and ``fast``).
+
+One flat dataclass, :class:`TrainConfig`, holds every learner and trainer
+setting; the CLI generates its ``--flags`` from it, so each default is written
+once, here. Task options (reward weights, capture radius, ...) live in
+``weldcell.task.TaskConfig`` and are stored beside this in a run's config.
+
+Why each ``fast`` value differs from ``paper`` is written next to it in
+:data:`PRESETS` and in ``docs/learner.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from weldcell.errors import OptionError
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything the MADDPG trainer needs, apart from the task and the scene."""
+
+    # --- networks (paper section 3) ---
+    actor_hidden: tuple[int, ...] = (256, 128)
+    """Hidden layer widths of each actor (ReLU); the output is tanh, so actions lie in [-1, 1]."""
+    critic_hidden: tuple[int, ...] = (256, 128, 64)
+    """Hidden layer widths of each centralised critic (ReLU); the output is one linear unit."""
+
+    # --- MADDPG update (Algorithm 1, lines 10-17) ---
+    actor_lr: float = 1e-3
+    """Adam learning rate of the actors."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critics."""
+    gamma: float = 0.95
+    """Discount factor γ of the TD target (Algorithm 1, line 12)."""
+    tau: float = 0.01
+    """Soft target update rate τ: θ' ← τθ + (1-τ)θ' (Algorithm 1, line 17)."""
+    batch_size: int = 1024
+    """Minibatch size S of each update (Algorithm 1, line 11)."""
+    update_every_steps: int = 100
+    """Environment steps (of all robots together) between two rounds of updates."""
+    updates_per_round: int = 1
+    """Gradient updates per agent done in each round."""
+    sample_per_agent: bool = True
+    """Draw a separate minibatch for every agent (line 11 sits inside the agent loop); False shares one."""
+    grad_clip_norm: float = 0.5
+    """Clip each network's gradient to this global L2 norm before the Adam step; 0 turns clipping off."""
+    reward_scale: float = 1.0
+    """Rewards are multiplied by this before they enter the TD target (returns are logged unscaled)."""
+    actor_action_l2: float = 0.0
+    """Weight of a penalty on the actor's squared output, which keeps tanh out of saturation; 0 is off."""
+
+    # --- exploration ---
+    noise_std_start: float = 1.0
+    """Standard deviation of the Gaussian exploration noise P_t in the first episode (Algorithm 1, line 5)."""
+    noise_std_end: float = 1.0
+    """Standard deviation reached after noise_decay_episodes (linear decay), then held."""
+    noise_decay_episodes: int = 0
+    """Episodes over which the noise decays linearly from start to end; 0 keeps it at start."""
+    warmup_episodes: int = 30
+    """Episodes collected before the first update ("episodes before training starts")."""
+    warmup_random_actions: bool = False
+    """During warm-up act uniformly at random instead of with the (untrained) actor plus noise."""
+
+    # --- replay ---
+    buffer_size: int = 100_000
+    """Capacity of the replay buffer D, in joint transitions (oldest are overwritten)."""
+
+    # --- run length, evaluation, checkpoints ---
+    episodes: int = 10_000
+    """Training episodes (each at most the task's time limit, 200 steps by default)."""
+    eval_every_episodes: int = 100
+    """Evaluate the deterministic policy every this many episodes (and at the end); 0 turns it off."""
+    eval_episodes: int = 10
+    """Episodes per evaluation during training (the best checkpoint is chosen by this score)."""
+    checkpoint_every_episodes: int = 50
+    """Write the latest checkpoint every this many episodes (and at the end, and on Ctrl-C)."""
+    save_buffer: bool = True
+    """Save the replay buffer beside the latest checkpoint, so --resume continues with it."""
+
+    # --- execution ---
+    seed: int = 0
+    """Seed of the networks, the noise, the replay sampling and the start jitter."""
+    device: str = "auto"
+    """Torch device: auto (CUDA where present, else CPU), cpu, cuda or cuda:N."""
+    torch_threads: int = 1
+    """CPU threads torch may use; small networks run fastest on one thread, and others share the machine."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "gamma": 0.0 <= self.gamma <= 1.0,
+            "tau": 0.0 < self.tau <= 1.0,
+            "batch_size": self.batch_size >= 1,
+            "update_every_steps": self.update_every_steps >= 1,
+            "updates_per_round": self.updates_per_round >= 1,
+            "buffer_size": self.buffer_size >= self.batch_size,
+            "episodes": self.episodes >= 0,
+            "warmup_episodes": self.warmup_episodes >= 0,
+            "noise_std_start": self.noise_std_start >= 0.0,
+            "noise_std_end": self.noise_std_end >= 0.0,
+            "noise_decay_episodes": self.noise_decay_episodes >= 0,
+            "grad_clip_norm": self.grad_clip_norm >= 0.0,
+            "actor_lr": self.actor_lr > 0.0,
+            "critic_lr": self.critic_lr > 0.0,
+            "eval_every_episodes": self.eval_every_episodes >= 0,
+            "eval_episodes": self.eval_episodes >= 1,
+            "checkpoint_every_episodes": self.checkpoint_every_episodes >= 1,
+            "torch_threads": self.torch_threads >= 1,
+            "actor_hidden": len(self.actor_hidden) >= 1 and min(self.actor_hidden) >= 1,
+            "critic_hidden": len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                value = getattr(self, name)
+                raise OptionError(
+                    f"train option {name}={value!r} is out of range; "
+                    f"see `weldcell train --help` for the allowed values"
+                )
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict (tuples become lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        """Inverse of :meth:`to_dict`; unknown keys raise an OptionError naming them."""
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - set(names))
+        if unknown:
+            raise OptionError(f"train config has unknown option(s) {', '.join(unknown)}; remove them")
+        values = {k: tuple(v) if isinstance(names[k].default, tuple) else v for k, v in data.items()}
+        return cls(**values)
+
+
+# The paper's values (section 4) plus, where the paper is silent, those of the
+# reference MADDPG implementation (Lowe et al. 2017: batch 1024, an update round
+# every 100 steps, gradient-norm clip 0.5).
+PAPER = TrainConfig()
+
+# Chosen to learn the paper scene within minutes on 2 CPU cores; each line says why.
+FAST = dataclasses.replace(
+    PAPER,
+    # A smaller batch makes each update ~4x cheaper; with more frequent updates
+    # the learner sees every transition several times sooner.
+    batch_size=256,
+    # One round every 4 steps (instead of 100) turns 50k env steps into ~12k updates.
+    update_every_steps=4,
+    # One shared minibatch per round: 1/N of the sampling and target-action cost.
+    sample_per_agent=False,
+    # N(0,1) noise on a [-1,1] force swamps the policy; start at 0.5 and decay
+    # linearly to 0.05 so late episodes look like the deterministic evaluation.
+    noise_std_start=0.5,
+    noise_std_end=0.05,
+    noise_decay_episodes=600,
+    # 10 warm-up episodes (2,000 transitions) are enough to fill a 256 batch many times over.
+    warmup_episodes=10,
+    # A smaller buffer keeps the data fresh for a fast-changing policy and the checkpoint small.
+    buffer_size=50_000,
+    episodes=400,
+    eval_every_episodes=10,
+    eval_episodes=10,
+    checkpoint_every_episodes=10,
+)
+
+PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST}
+"""Named presets selectable with ``weldcell train --preset``."""
+
+DEFAULT_PRESET = "fast"
+
+
+def get_preset(name: str) -> TrainConfig:
+    """The preset called ``name``; an unknown name raises an OptionError listing the choices."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise OptionError(
+            f"--preset {name!r} is unknown; choose one of {', '.join(sorted(PRESETS))}"
+        ) from None
+
+
+__all__ = ["TrainConfig", "PRESETS", "PAPER", "FAST", "DEFAULT_PRESET", "get_preset"]

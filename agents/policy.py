@@ -1,0 +1,85 @@
+"""A trained MADDPG checkpoint as a weldcell Policy (deterministic actors, no noise).
+
+The Policy protocol of ``weldcell.policies``: ``reset(env)`` once per episode
+with the PettingZoo env, then ``act(observations) -> actions`` per step, both
+keyed by agent name. That lets ``weldcell.evaluation`` and ``weldcell render``
+run a trained policy and the scripted ones through the same code.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from agents.checkpoint import load_checkpoint
+from agents.config import TrainConfig
+from agents.maddpg import resolve_device
+from agents.networks import Actor
+from weldcell.errors import CheckpointError
+
+
+class MADDPGPolicy:
+    """μ_i(o_i) for every robot, deterministic; robots are matched by order in the scene."""
+
+    name = "maddpg"
+
+    def __init__(self, actors: Sequence[nn.Module], agent_names: Sequence[str], obs_dim: int, device: torch.device | str = "cpu", source: str = "") -> None:
+        self.actors = list(actors)
+        self.agent_names = list(agent_names)
+        self.obs_dim = int(obs_dim)
+        self.device = torch.device(device)
+        self.source = source
+        """Where the actors came from (a checkpoint path), for messages."""
+        self._order: list[str] = list(agent_names)
+
+    def reset(self, env: Any) -> None:
+        """Check that ``env`` has as many robots, with the same observation size, as the policy."""
+        agents = list(env.possible_agents)
+        if len(agents) != len(self.actors):
+            raise CheckpointError(
+                f"{self.source or 'policy'}: trained for {len(self.actors)} robots, the scene has {len(agents)}; "
+                "evaluate it on a scene with the same number of robots"
+            )
+        for name in agents:
+            dim = int(np.prod(env.observation_space(name).shape))
+            if dim != self.obs_dim:
+                raise CheckpointError(
+                    f"{self.source or 'policy'}: trained on observations of size {self.obs_dim}, robot {name} "
+                    f"here has {dim} (another number of arcs or sensing slots); use a scene like the training one"
+                )
+        self._order = agents
+
+    @torch.no_grad()
+    def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        actions = {}
+        for name, actor in zip(self._order, self.actors):
+            if name not in observations:  # a PettingZoo env lists only live agents
+                continue
+            obs = torch.as_tensor(np.asarray(observations[name], np.float32), device=self.device)
+            actions[name] = actor(obs).cpu().numpy().astype(np.float32)
+        return actions
+
+
+def policy_from_payload(payload: dict[str, Any], device: torch.device | str = "cpu", source: str = "") -> MADDPGPolicy:
+    """Build the deterministic policy from a loaded checkpoint payload."""
+    config = TrainConfig.from_dict(payload["config"])
+    obs_dim, act_dim = int(payload["obs_dim"]), int(payload["act_dim"])
+    actors = nn.ModuleList(Actor(obs_dim, act_dim, config.actor_hidden) for _ in payload["agents"])
+    try:
+        actors.load_state_dict(payload["learner"]["actors"])
+    except (RuntimeError, KeyError) as exc:
+        raise CheckpointError(f"{source}: actor weights do not fit the stored config ({type(exc).__name__}); the file is inconsistent") from None
+    actors.to(device).eval()
+    return MADDPGPolicy(list(actors), payload["agents"], obs_dim, device, source)
+
+
+def load_policy(path: str | os.PathLike, device: str = "auto") -> MADDPGPolicy:
+    """The deterministic actors of a checkpoint (a .pt file or a run folder) as a weldcell Policy."""
+    dev = resolve_device(device)
+    payload = load_checkpoint(path, map_location=dev)
+    return policy_from_payload(payload, dev, str(path))
