@@ -4,16 +4,18 @@ Eq. (1) is a double integrator, p' = v, v' = u with u, v in [-1, 1] per axis.
 MuJoCo gives p' = v, m v' = u (mass 1 kg, force motors with ctrlrange -1..1)
 but has no velocity limit, so :meth:`WeldPhysics.step` enforces it:
 
-- an axis at its limit whose force pushes further out gets no force (the
-  per-substep clamp would remove that push anyway);
-- the control step is split at the substep where the next axis would reach
-  its limit, and velocities are clipped at each split.
+every physics substep is v' = clip(v + u dt), p' = p + v' dt (semi-implicit
+Euler with the limit), done by choosing the force MuJoCo applies:
 
-Without contacts this is the same as clipping after every physics substep
-(``tests/test_physics.py`` checks it against that loop), but it costs one or
-two ``mj_step(nstep=...)`` calls per control step instead of ``nstep`` Python
-iterations. MuJoCo's default contacts are inelastic, so they do not push a
-speed past the limit between splits.
+- an axis at its limit whose force pushes further out gets no force;
+- the substep in which an axis reaches its limit gets the force that lands
+  it exactly on the limit;
+- runs of substeps in between go to ``mj_step(nstep=...)`` in one call.
+
+``tests/test_physics.py`` checks this against a substep-by-substep loop. It
+costs one to a few C calls per control step instead of ``nstep`` Python
+iterations. Contacts are MuJoCo's default (inelastic); a speed that a push
+from another robot adds past the limit is clipped at the end of the step.
 """
 
 from __future__ import annotations
@@ -100,24 +102,36 @@ class WeldPhysics(dm_mujoco.Physics):
     # --- stepping ----------------------------------------------------------
 
     def step(self, nstep: int = 1) -> None:
-        """Advance ``nstep`` physics substeps with |v| <= velocity_limit_mps per axis."""
+        """Advance ``nstep`` physics substeps of saturated semi-implicit Euler.
+
+        Each substep is v' = clip(v + u dt, -vmax, vmax), p' = p + v' dt. Runs of
+        substeps in which no axis can reach its limit go to MuJoCo in one call;
+        the substep in which an axis reaches it gets the force that lands it
+        exactly on the limit.
+        """
         m, d = self._raw_model, self._raw_data
         qvel, dadr, u, vmax = self._qvel, self._dadr, self._u, self.velocity_limit_mps
         dt = m.opt.timestep
         remaining = nstep
         while remaining > 0:
             v = qvel[dadr]
+            # An axis at its limit and pushed further out gets no force.
             force = np.where((np.abs(v) >= vmax) & (u * v > 0), 0.0, u)
-            # Substeps until the next axis would reach the limit under its own force.
             pushing = force != 0.0
             chunk = remaining
             if pushing.any():
                 f = force[pushing]
-                to_limit = (np.copysign(vmax, f) - v[pushing]) / (f * dt)
-                chunk = min(remaining, max(1, math.ceil(float(to_limit.min()))))
+                # Whole substeps before the first axis would pass its limit.
+                to_limit = math.floor(float(((np.copysign(vmax, f) - v[pushing]) / (f * dt)).min()) + 1e-9)
+                if to_limit < 1:
+                    force = (np.clip(v + force * dt, -vmax, vmax) - v) / dt
+                    chunk = 1
+                else:
+                    chunk = min(remaining, to_limit)
             d.ctrl[self._act] = force
             mujoco.mj_step(m, d, chunk)
-            qvel[dadr] = np.clip(qvel[dadr], -vmax, vmax)
             remaining -= chunk
-        # Derived quantities (xpos, contacts) for rendering and sensors, at the new state.
+        # Contacts can add speed too (a push from another robot): clip what they added.
+        qvel[dadr] = np.clip(qvel[dadr], -vmax, vmax)
+        # Derived quantities (xpos, contacts) for rendering, at the new state.
         mujoco.mj_kinematics(m, d)

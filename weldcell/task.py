@@ -247,7 +247,14 @@ def make_task(scene: str | Path | Scene = "paper", seed=None, **task_options) ->
     return physics, WeldingTask(scene, config, random=seed)
 
 
-def load(scene: str | Path | Scene = "paper", seed=None, **task_options) -> control.Environment:
+class WeldEnvironment(control.Environment):
+    """``control.Environment`` whose reward is a vector: one entry per robot (eq. 2)."""
+
+    def reward_spec(self) -> specs.Array:
+        return self.task.get_reward_spec()
+
+
+def load(scene: str | Path | Scene = "paper", seed=None, **task_options) -> WeldEnvironment:
     """A dm_control ``control.Environment`` for a scene, like ``dm_control.suite.load``.
 
     ``scene`` is a bundled name (``"paper"``, ``"paper_b"``), a path to an MJCF
@@ -258,4 +265,4 @@ def load(scene: str | Path | Scene = "paper", seed=None, **task_options) -> cont
     cfg = task.config
     # Half a step short of the limit so float rounding never adds a step.
     time_limit = (cfg.time_limit_steps - 0.5) * cfg.control_timestep_s
-    return control.Environment(physics, task, time_limit=time_limit, control_timestep=cfg.control_timestep_s)
+    return WeldEnvironment(physics, task, time_limit=time_limit, control_timestep=cfg.control_timestep_s)

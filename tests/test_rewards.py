@@ -1,0 +1,87 @@
+"""Rewards of eqs. (2)-(5), computed by hand for set positions, for each of the paper's weight sets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import weldcell
+from weldcell import rewards
+from weldcell.welding import FREE
+
+
+def test_pure_terms():
+    positions = np.array([[0.0, 0.0], [0.3, 0.4], [1.0, 1.0]])
+    welding = np.array([False, False, True])
+    claimable = np.array([True, False, True])
+    starts = np.array([[0.0, 0.4], [0.3, 0.4], [0.9, 1.0]])
+    np.testing.assert_allclose(rewards.welding_reward(welding), [0, 0, 1])
+    # Robot 1 stands on arc 1's start, but arc 1 is not claimable: nearest claimable is arc 0 (0.3) or arc 2.
+    np.testing.assert_allclose(rewards.distance_reward(positions, welding, claimable, starts), [-0.4, -0.3, 0.0])
+    np.testing.assert_allclose(rewards.distance_reward(positions, welding, np.zeros(3, bool), starts), [0, 0, 0])
+    np.testing.assert_allclose(rewards.distance_reward(positions, np.ones(3, bool), claimable, starts), [0, 0, 0])
+
+
+def test_collision_terms():
+    radii = np.array([0.01, 0.01, 0.01])
+    positions = np.array([[0.0, 0.09], [0.5, 0.5], [0.519, 0.5]])
+    hit = rewards.obstacle_contacts(positions, radii, np.array([[0.0, 0.0]]), np.array([0.08]))
+    assert hit.tolist() == [True, False, False]  # 0.09 <= 0.01 + 0.08
+    assert rewards.robot_contacts(positions, radii).tolist() == [False, True, True]  # 0.019 <= 0.02
+    np.testing.assert_allclose(rewards.collision_reward(hit, rewards.robot_contacts(positions, radii)), [-1, -1, -1])
+    np.testing.assert_allclose(rewards.collision_reward(hit, rewards.robot_contacts(positions, radii), False), [-1, 0, 0])
+
+
+def _paper_step(**options):
+    """Set positions on paper.xml, then run the task's after-step update (no physics motion)."""
+    env = weldcell.load("paper", **options)
+    env.reset()
+    physics, task = env.physics, env.task
+    physics.set_robot_positions(np.array([[-0.6, -0.33], [-0.08, -0.515], [0.6, -0.6]]))
+    task.after_step(physics)
+    return task
+
+
+# robot_0 is 0.02 m from arc 1's start: it captures arc 1 and welds (r_w = 1, r_d = 0).
+# robot_1 is 0.085 m from obstacle_1's centre (<= 0.01 + 0.08): r_c = -1; its nearest claimable start is
+#   arc 2 at (-0.15, -0.4): sqrt(0.07^2 + 0.115^2) = 0.1346291 (arc 1 was just claimed).
+# robot_2: arc 3's start (0.6, -0.35) is 0.25 away.
+R_W = np.array([1.0, 0.0, 0.0])
+R_D = np.array([0.0, -np.hypot(0.07, 0.115), -0.25])
+R_C = np.array([0.0, -1.0, 0.0])
+
+
+@pytest.mark.parametrize("preset", list(rewards.WEIGHT_PRESETS))
+def test_rewards_by_hand_for_each_paper_preset(preset):
+    task = _paper_step(weights=preset)
+    assert task.state.robot_arc.tolist() == [0, FREE, FREE]
+    np.testing.assert_allclose(task.reward_terms["weld"], R_W)
+    np.testing.assert_allclose(task.reward_terms["distance"], R_D, atol=1e-9)
+    np.testing.assert_allclose(task.reward_terms["collision"], R_C)
+    k1, k2, k3 = rewards.WEIGHT_PRESETS[preset]
+    np.testing.assert_allclose(task.rewards, k1 * R_W + k2 * R_D + k3 * R_C, atol=1e-9)
+
+
+def test_preset_values_are_the_papers():
+    assert rewards.WEIGHT_PRESETS == {
+        "equal": (1, 1, 1),
+        "weld": (5, 1, 1),
+        "distance": (1, 5, 1),
+        "collision": (1, 1, 5),
+    }
+    np.testing.assert_allclose(_paper_step(weights=(5, 1, 1)).rewards, [5.0, -1.1346291, -0.25], atol=1e-6)
+
+
+def test_robot_robot_penalty_is_optional():
+    env = weldcell.load("paper")
+    env.reset()
+    env.physics.set_robot_positions(np.array([[0.3, 0.3], [0.315, 0.3], [0.9, -0.9]]))
+    env.task.after_step(env.physics)
+    np.testing.assert_allclose(env.task.reward_terms["collision"], [-1, -1, 0])
+    env = weldcell.load("paper", robot_collision_penalty=False)
+    env.reset()
+    env.physics.set_robot_positions(np.array([[0.3, 0.3], [0.315, 0.3], [0.9, -0.9]]))
+    env.task.after_step(env.physics)
+    np.testing.assert_allclose(env.task.reward_terms["collision"], [0, 0, 0])
+    assert env.task.robot_hit.tolist() == [True, True, False]  # still reported, just not penalised
+

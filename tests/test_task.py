@@ -1,0 +1,136 @@
+"""The dm_control task: episodes, welding through the physics, termination vs truncation, observations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import weldcell
+from weldcell.errors import ActionError, OptionError
+from weldcell.observations import observation_layout, observation_size
+from weldcell.policies import GreedyPolicy
+from weldcell.welding import FREE, WELDED
+
+
+def test_specs():
+    env = weldcell.load("paper")
+    assert env.action_spec().shape == (6,)
+    assert env.reward_spec().shape == (3,)
+    spec = env.observation_spec()
+    ts = env.reset()
+    for name, s in spec.items():
+        assert ts.observation[name].shape == s.shape and ts.observation[name].dtype == s.dtype, name
+    assert spec["local"].shape == (3, observation_size(3, 4, 2)) == (3, 54)
+
+
+def test_welding_robot_ignores_its_actions_and_rides_the_seam():
+    env = weldcell.load("paper")
+    env.reset()
+    arc = env.task.geometry
+    env.physics.set_robot_positions(np.array([[-0.6, -0.36]]), [0])  # 0.01 m from arc 1's start
+    ts = env.step(np.zeros(6))
+    assert ts.observation["robot_arc"].tolist() == [0, FREE, FREE]
+    rng = np.random.default_rng(0)
+    for k in range(1, 20):
+        ts = env.step(rng.uniform(-1, 1, 6))
+        expected = arc.starts[0] + min(1.0, k * 0.01 / 0.35) * (arc.ends[0] - arc.starts[0])
+        np.testing.assert_allclose(env.physics.robot_positions()[0], expected, atol=1e-9)
+    for _ in range(16):
+        ts = env.step(np.zeros(6))
+    assert ts.observation["arc_status"][0] == WELDED
+    assert ts.observation["robot_arc"][0] == FREE
+    np.testing.assert_allclose(env.physics.robot_positions()[0], arc.ends[0], atol=1e-9)
+    np.testing.assert_allclose(env.physics.robot_velocities()[0], [0, 0], atol=1e-12)
+
+
+def test_termination_has_discount_zero():
+    env = weldcell.parallel_env("paper")
+    policy = GreedyPolicy()
+    obs, _ = env.reset(seed=0)
+    policy.reset(env)
+    steps = 0
+    while env.agents:
+        obs, rew, term, trunc, info = env.step(policy.act(obs))
+        steps += 1
+    assert all(term.values()) and not any(trunc.values())
+    assert info["robot_0"]["arcs_welded"] == 4
+    assert steps < 200
+    dm = weldcell.load("paper")
+    ts = dm.reset()
+    policy.task, policy.agents = dm.task, ["robot_0", "robot_1", "robot_2"]
+    for _ in range(steps):
+        ts = dm.step(np.stack(list(policy.act({a: None for a in policy.agents}).values())))
+    assert ts.last() and ts.discount == 0.0
+
+
+def test_truncation_at_200_steps_keeps_discount_one():
+    env = weldcell.load("paper")
+    env.reset()
+    for step in range(1, 201):
+        ts = env.step(np.zeros(6))
+        assert ts.last() == (step == 200)
+    assert ts.discount == 1.0
+    env = weldcell.load("paper", time_limit_steps=7)
+    env.reset()
+    assert [env.step(np.zeros(6)).last() for _ in range(7)] == [False] * 6 + [True]
+
+
+def test_bad_actions_raise_one_clear_error():
+    env = weldcell.load("paper")
+    env.reset()
+    with pytest.raises(ActionError, match=r"shape \(4,\); expected \(6,\) or \(3, 2\)"):
+        env.step(np.zeros(4))
+    with pytest.raises(ActionError, match="NaN"):
+        env.step(np.array([0, 0, np.nan, 0, 0, 0]))
+    env.step(np.zeros((3, 2)))  # the (n, 2) form is accepted too
+
+
+def test_bad_options_raise():
+    with pytest.raises(OptionError, match="unknown task option.*capture_radius"):
+        weldcell.load("paper", capture_radius=0.1)
+    with pytest.raises(OptionError, match="weld_speed_mps=-1"):
+        weldcell.load("paper", weld_speed_mps=-1)
+    with pytest.raises(OptionError, match="not a preset"):
+        weldcell.load("paper", weights="heavy")
+    with pytest.raises(OptionError, match="whole multiple"):
+        weldcell.load("paper", control_timestep_s=0.105)
+
+
+def test_same_seed_same_episode_and_jitter_within_bounds():
+    def rollout(seed):
+        env = weldcell.load("paper", seed=seed, start_jitter_m=0.05)
+        ts = env.reset()
+        obs = [ts.observation["local"]]
+        rng = np.random.default_rng(1)
+        for _ in range(30):
+            obs.append(env.step(rng.uniform(-1, 1, 6)).observation["local"])
+        return np.array(obs)
+
+    a, b, c = rollout(3), rollout(3), rollout(4)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+    starts = np.array([r.start for r in weldcell.load_scene("paper").robots])
+    assert np.all(np.abs(a[0, :, :2] - starts) <= 0.05)
+
+
+def test_sensing_radius_masks_far_neighbours_and_obstacles():
+    env = weldcell.load("paper", sensing_radius_m=0.5)
+    env.reset()
+    # robot_1 is 0.4 m from robot_0 (seen), robot_2 is 1.2 m away (masked).
+    env.physics.set_robot_positions(np.array([[0.3, 0.5], [0.3, 0.9], [-0.9, 0.5]]))
+    env.task.after_step(env.physics)
+    row = env.task.get_observation(env.physics)["local"][0]
+    layout = observation_layout(3, 4, 2)
+    neighbours = row[layout["neighbours"]].reshape(2, 6)
+    np.testing.assert_allclose(neighbours[0], [1, 0.0, 0.4, 0, 0, 0.01], atol=1e-6)
+    np.testing.assert_array_equal(neighbours[1], np.zeros(6))
+    # Obstacles: obstacle_0 at (-0.5, 0.22) has its surface 0.8569 - 0.08 = 0.7769 m away (masked);
+    # obstacle_1 at (-0.08, -0.6) is 1.1638 m away (masked).
+    np.testing.assert_array_equal(row[layout["obstacles"]], np.zeros(8))
+    env.physics.set_robot_positions(np.array([[-0.5, 0.65]]), [0])  # 0.43 - 0.08 = 0.35 m from obstacle_0
+    env.task.after_step(env.physics)
+    row = env.task.get_observation(env.physics)["local"][0]
+    np.testing.assert_allclose(row[layout["obstacles"]][:4], [1, 0.0, -0.43, 0.08], atol=1e-6)
+    # Arc slots: arc 1 relative to the robot, all unwelded.
+    arcs = row[layout["arcs"]].reshape(4, 7)
+    np.testing.assert_allclose(arcs[0], [-0.1, -1.0, -0.1, -0.65, 0, 0, 0], atol=1e-6)
