@@ -15,8 +15,10 @@ framebuffer when a frame larger than the default 640x480 is asked for).
 
 from __future__ import annotations
 
+import atexit
 import os
 import re
+import weakref
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,15 +30,16 @@ import mujoco
 import numpy as np
 
 from weldcell.errors import OptionError, RenderError
+from weldcell.welding import IN_PROGRESS, UNWELDED, WELDED
 
 if TYPE_CHECKING:
     from weldcell.policies import Policy
 
 # Seam colours by weld status (observation "arc_status": 0, 1, 2).
 SEAM_RGBA: dict[int, tuple[float, float, float, float]] = {
-    0: (0.95, 0.85, 0.20, 1.0),  # unwelded: yellow (the bundled scenes' seam colour)
-    1: (1.00, 1.00, 1.00, 1.0),  # being welded: white-hot
-    2: (0.20, 0.85, 0.30, 1.0),  # welded: green
+    UNWELDED: (0.95, 0.85, 0.20, 1.0),  # yellow (the bundled scenes' seam colour)
+    IN_PROGRESS: (1.00, 1.00, 1.00, 1.0),  # being welded: white-hot
+    WELDED: (0.20, 0.85, 0.30, 1.0),  # green
 }
 
 # Trail and marker colours when robots do not have distinct colours of their own
@@ -155,6 +158,17 @@ def robot_colours(model: mujoco.MjModel) -> list[np.ndarray]:
     return [np.array((*_PALETTE[i % len(_PALETTE)], 1.0), dtype=np.float32) for i in range(len(own))]
 
 
+# Renderers still open at exit are closed by atexit, while PyOpenGL still works:
+# freeing a GL context during interpreter teardown prints tracebacks.
+_OPEN: weakref.WeakSet[SceneRenderer] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_renderers() -> None:
+    for renderer in list(_OPEN):
+        renderer.close()
+
+
 class SceneRenderer:
     """Offscreen top-down frames of a weldcell model.
 
@@ -166,8 +180,10 @@ class SceneRenderer:
         trail_width_px: width of the trail polylines, pixels (None: 3 px at 480 rows, scaled).
         trail_z_m: height the trails and markers are drawn at, metres (above the floor).
         max_trail_points: each trail is subsampled to at most this many points.
-        marker_radius_m: radius of the translucent disc drawn under each robot so
-            small robots stay visible at video resolution (0 disables it).
+        marker_radius_m: radius of the disc drawn under each robot so small
+            robots stay visible at video resolution (0 disables it).
+        min_seam_px: seams are drawn at least this many pixels wide (the
+            bundled seams are 12 mm, about 3 px at 640x480 and 1 px at 320x240).
     """
 
     def __init__(
@@ -181,6 +197,7 @@ class SceneRenderer:
         trail_z_m: float = 0.004,
         max_trail_points: int = 500,
         marker_radius_m: float = 0.035,
+        min_seam_px: float = 4.0,
     ) -> None:
         if int(width) <= 0 or int(height) <= 0:
             raise OptionError(f"frame size {width}x{height}: width and height must be positive pixels")
@@ -212,12 +229,36 @@ class SceneRenderer:
         self.trail_z_m = float(trail_z_m)
         self.max_trail_points = int(max_trail_points)
         self.marker_radius_m = float(marker_radius_m)
+        self.min_seam_radius_m = 0.5 * float(min_seam_px) * self.metres_per_pixel()
         self._eye3 = np.eye(3).ravel()
+        _OPEN.add(self)
+
+    def metres_per_pixel(self) -> float:
+        """Size of one pixel on the floor plane (exact for an orthographic camera, at the origin otherwise)."""
+        fovy = float(self._model.cam_fovy[self._camera_id])
+        if self._model.cam_projection[self._camera_id] == mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC:
+            return fovy / self.height
+        height_m = abs(float(self._model.cam_pos[self._camera_id][2]))
+        return 2 * height_m * np.tan(np.radians(fovy) / 2) / self.height
 
     @property
     def n_arcs(self) -> int:
         """Number of arcs the renderer found (``arc_<ID>_start`` sites)."""
         return len(self._seams)
+
+    def world_to_pixel(self, data: mujoco.MjData, xyz: np.ndarray) -> np.ndarray:
+        """(column, row) pixel coordinates of world points (..., 3) in this renderer's frames."""
+        pos = data.cam_xpos[self._camera_id]
+        rot = data.cam_xmat[self._camera_id].reshape(3, 3)
+        local = (np.asarray(xyz, float) - pos) @ rot  # camera frame: x right, y up, looking along -z
+        fovy = float(self._model.cam_fovy[self._camera_id])
+        if self._model.cam_projection[self._camera_id] == mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC:
+            scale = self.height / fovy  # orthographic fovy is the visible height in metres
+            x, y = local[..., 0] * scale, local[..., 1] * scale
+        else:
+            focal = (self.height / 2) / np.tan(np.radians(fovy) / 2)
+            x, y = focal * local[..., 0] / -local[..., 2], focal * local[..., 1] / -local[..., 2]
+        return np.stack([self.width / 2 + x, self.height / 2 - y], axis=-1)
 
     def render(
         self,
@@ -238,8 +279,7 @@ class SceneRenderer:
             raise RenderError("SceneRenderer.render called after close(): create a new SceneRenderer")
         self._renderer.update_scene(data, camera=self._mjv_camera)
         scene = self._renderer.scene
-        if arc_status is not None:
-            self._colour_seams(scene, np.asarray(arc_status))
+        self._style_seams(scene, None if arc_status is None else np.asarray(arc_status))
         if trails is not None:
             for index, trail in enumerate(trails):
                 self._add_trail(scene, np.asarray(trail, dtype=float), self._colour(index))
@@ -253,20 +293,29 @@ class SceneRenderer:
             return self._robot_rgba[index]
         return np.array((*_PALETTE[index % len(_PALETTE)], 1.0), dtype=np.float32)
 
-    def _colour_seams(self, scene: mujoco.MjvScene, arc_status: np.ndarray) -> None:
-        if arc_status.shape != (len(self._seams),):
+    def _style_seams(self, scene: mujoco.MjvScene, arc_status: np.ndarray | None) -> None:
+        """Recolour seams by status and thicken thin ones, in the scene only (the model is untouched)."""
+        if arc_status is not None and arc_status.shape != (len(self._seams),):
             raise OptionError(
                 f"arc_status has shape {arc_status.shape}, but the scene has {len(self._seams)} arcs: "
                 "pass the observation's 'arc_status' of this scene"
             )
-        rgba_by_geom = {
-            int(g): SEAM_RGBA.get(int(s), SEAM_RGBA[0]) for g, s in zip(self._seams, arc_status) if g >= 0
-        }
+        if arc_status is None:
+            rgba_by_geom: dict[int, Any] = {int(g): None for g in self._seams if g >= 0}
+        else:
+            rgba_by_geom = {
+                int(g): SEAM_RGBA.get(int(s), SEAM_RGBA[UNWELDED]) for g, s in zip(self._seams, arc_status) if g >= 0
+            }
         geom_type = mujoco.mjtObj.mjOBJ_GEOM
+        radius = self.min_seam_radius_m
         for i in range(scene.ngeom):
             geom = scene.geoms[i]
             if geom.objtype == geom_type and geom.objid in rgba_by_geom:
-                geom.rgba[:] = rgba_by_geom[geom.objid]
+                rgba = rgba_by_geom[geom.objid]
+                if rgba is not None:
+                    geom.rgba[:] = rgba
+                if geom.size[0] < radius:
+                    geom.size[0] = geom.size[1] = radius
 
     def _new_geom(self, scene: mujoco.MjvScene) -> Any | None:
         if scene.ngeom >= scene.maxgeom:
@@ -303,7 +352,7 @@ class SceneRenderer:
             return
         pos = np.array([xpos[0], xpos[1], self.trail_z_m])
         size = np.array([self.marker_radius_m, self.marker_radius_m, 0.001])
-        colour = np.array([rgba[0], rgba[1], rgba[2], 0.45], dtype=np.float32)
+        colour = np.array([rgba[0], rgba[1], rgba[2], 0.8], dtype=np.float32)
         mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CYLINDER, size, pos, self._eye3, colour)
         geom.category = mujoco.mjtCatBit.mjCAT_DECOR
 
@@ -400,3 +449,125 @@ def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike[str], fps:
     if writer is None:
         raise OptionError(f"no frames to write to {path}: the rollout produced none")
     return writer.frames
+
+
+# --- stills and rollouts ---------------------------------------------------------
+
+
+def render_still(
+    scene_or_path: Any,
+    out_png: str | os.PathLike[str],
+    width: int = 640,
+    height: int = 480,
+) -> Path:
+    """Render a scene's start state (top view, seams unwelded) to a PNG; returns the path.
+
+    ``scene_or_path`` is a :class:`~weldcell.scene.Scene`, a bundled scene name or an MJCF path.
+    """
+    import imageio.v2 as imageio
+
+    from weldcell.scene import load_scene
+
+    out = Path(out_png)
+    if out.suffix.lower() != ".png":
+        raise OptionError(f"--out {out}: a still is written as PNG; give a path ending in .png")
+    if not out.parent.is_dir():
+        raise OptionError(f"--out {out}: folder {out.parent} does not exist; create it first")
+    scene = load_scene(scene_or_path)
+    model = scene.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    with SceneRenderer(model, width, height) as renderer:
+        frame = renderer.render(data, arc_status=np.zeros(len(scene.arcs), dtype=int))
+    imageio.imwrite(out, frame)
+    return out
+
+
+@dataclass
+class RolloutVideo:
+    """What :func:`record_rollout` wrote."""
+
+    path: Path
+    """The MP4 file."""
+    frames: int
+    """Frames in the video (the start state, one per control step, and the held end)."""
+    steps: int
+    """Control steps simulated."""
+    arcs_welded: int
+    """Arcs welded at the end of the rollout."""
+    n_arcs: int
+    """Arcs in the scene."""
+    backend: str
+    """OpenGL backend that drew the frames."""
+
+
+def record_rollout(
+    env: Any,
+    policy: Policy,
+    out: str | os.PathLike[str],
+    *,
+    seed: int | None = None,
+    fps: float = 10.0,
+    width: int = 640,
+    height: int = 480,
+    max_steps: int | None = None,
+    hold_last_s: float = 0.0,
+    progress: Callable[[int], None] | None = None,
+) -> RolloutVideo:
+    """Roll ``policy`` out in a weldcell PettingZoo env and write the top view to an MP4.
+
+    One frame for the start state and one per control step; seams are coloured
+    by weld status and each robot's path so far is drawn as a trail.
+
+    Args:
+        env: a :func:`weldcell.parallel_env` (its ``physics`` and ``task`` are read).
+        policy: anything with ``reset(env)`` and ``act(observations) -> {agent: (2,) force}``.
+        out: the MP4 path; its folder must exist.
+        seed: passed to ``env.reset``.
+        fps: video frames per second (10 = real time at the 0.1 s control step).
+        width: frame width in pixels (even).
+        height: frame height in pixels (even).
+        max_steps: stop after this many control steps (None: until the episode ends).
+        hold_last_s: repeat the final frame this long, so the end state can be seen.
+        progress: called with 1 after every control step (e.g. ``tqdm.update``).
+    """
+    if max_steps is not None and max_steps < 1:
+        raise OptionError(f"--max-steps {max_steps}: simulate at least one step")
+    if hold_last_s < 0:
+        raise OptionError(f"--hold {hold_last_s}: seconds to hold the last frame must be >= 0")
+    path = Path(out)
+    _check_video_path(path, width, height)
+    physics, task = env.physics, env.task
+    renderer = SceneRenderer(physics.model.ptr, width, height)
+    try:
+        observations, _ = env.reset(seed=seed)
+        policy.reset(env)
+        trails: list[list[np.ndarray]] = [[p.copy()] for p in physics.robot_positions()]
+
+        def frame() -> np.ndarray:
+            return renderer.render(
+                physics.data.ptr,
+                arc_status=np.asarray(task.state.arc_status),
+                trails=[np.asarray(t) for t in trails],
+            )
+
+        steps = 0
+        with VideoWriter(path, fps, width, height) as video:
+            last = frame()
+            video.append(last)
+            while env.agents and (max_steps is None or steps < max_steps):
+                observations, *_ = env.step(policy.act(observations))
+                steps += 1
+                for trail, p in zip(trails, physics.robot_positions()):
+                    trail.append(p.copy())
+                last = frame()
+                video.append(last)
+                if progress is not None:
+                    progress(1)
+            for _ in range(round(hold_last_s * fps)):
+                video.append(last)
+            frames = video.frames
+    finally:
+        renderer.close()
+    status = np.asarray(task.state.arc_status)
+    return RolloutVideo(path, frames, steps, int(np.sum(status == WELDED)), len(status), backend())

@@ -1,0 +1,94 @@
+"""``weldcell render``: roll a policy out and write the top view to an MP4 (headless)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from weldcell.errors import OptionError
+
+_POLICIES = ("greedy", "random", "planner")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "render",
+        help="roll out a policy and write an MP4 of the top view",
+        description=(
+            "Roll out a scripted policy (or a trained checkpoint) in the PettingZoo env and write the top "
+            "view to an H.264 MP4 through MuJoCo's offscreen renderer (OSMesa by default, EGL if "
+            "MUJOCO_GL=egl). Seams turn white while being welded and green once welded; each robot's path "
+            "is drawn as a trail."
+        ),
+    )
+    parser.add_argument("--scene", default="paper", help="bundled scene name or MJCF path (default: %(default)s)")
+    parser.add_argument(
+        "--policy",
+        choices=_POLICIES,
+        default=None,
+        help="scripted policy (default: greedy; not with --checkpoint)",
+    )
+    parser.add_argument("--checkpoint", type=Path, default=None, help="a trained checkpoint (.pt or run folder) to roll out")
+    parser.add_argument("--device", default="auto", help="torch device for --checkpoint (default: %(default)s)")
+    parser.add_argument("--out", type=Path, default=Path("rollout.mp4"), help="output .mp4 (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the env and the random policy (default: %(default)s)")
+    parser.add_argument("--fps", type=float, default=10.0, help="video frames per second; 10 is real time (default: %(default)s)")
+    parser.add_argument("--width", type=int, default=640, help="frame width in pixels, even (default: %(default)s)")
+    parser.add_argument("--height", type=int, default=480, help="frame height in pixels, even (default: %(default)s)")
+    parser.add_argument("--max-steps", type=int, default=None, help="stop after this many control steps (default: the episode)")
+    parser.add_argument("--hold", type=float, default=1.0, help="seconds to hold the final frame (default: %(default)s)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def _policy(args: argparse.Namespace):
+    if args.checkpoint is not None:
+        if args.policy is not None:
+            raise OptionError(f"--policy {args.policy} and --checkpoint {args.checkpoint}: give one of the two")
+        try:
+            from agents import load_policy
+        except ImportError as exc:
+            raise OptionError(f"--checkpoint needs the agents package, which does not import ({exc}); reinstall weldcell") from None
+        return load_policy(args.checkpoint, device=args.device), f"checkpoint {args.checkpoint}"
+    from weldcell.policies import make_policy
+
+    name = args.policy or "greedy"
+    return make_policy(name, seed=args.seed), f"{name} policy"
+
+
+def run(args: argparse.Namespace) -> int:
+    import weldcell
+    from weldcell.render import backend, check_backend, record_rollout
+
+    check_backend()  # fail before the rollout when no GL library is there
+    policy, label = _policy(args)
+    env = weldcell.parallel_env(scene=args.scene)
+    total = env.task.config.time_limit_steps if args.max_steps is None else min(args.max_steps, env.task.config.time_limit_steps)
+    print(f"weldcell render: {label} on {env.scene.label}, GL backend {backend()}, {args.width}x{args.height} at {args.fps:g} fps")
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="step", desc="render", leave=False)
+    try:
+        video = record_rollout(
+            env,
+            policy,
+            args.out,
+            seed=args.seed,
+            fps=args.fps,
+            width=args.width,
+            height=args.height,
+            max_steps=args.max_steps,
+            hold_last_s=args.hold,
+            progress=bar.update if bar is not None else None,
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+        env.close()
+    print(
+        f"wrote {video.path.resolve()}: {video.frames} frames, {video.steps} steps, "
+        f"{video.arcs_welded}/{video.n_arcs} arcs welded (backend {video.backend})"
+    )
+    return 0
