@@ -102,9 +102,10 @@ class Result:
 # --- cases -------------------------------------------------------------------
 
 
-def _uniform(rng: np.random.Generator, low: np.ndarray, high: np.ndarray, n: int) -> list[np.ndarray]:
-    low, high = np.asarray(low, float), np.asarray(high, float)
-    return [rng.uniform(low, high).astype(np.float64) for _ in range(n)]
+def _uniform(rng: np.random.Generator, low: Any, high: Any, shape: tuple[int, ...], n: int) -> list[np.ndarray]:
+    """``n`` uniform draws of ``shape`` within the (possibly scalar) bounds."""
+    low, high = np.broadcast_to(low, shape), np.broadcast_to(high, shape)
+    return [rng.uniform(low, high) for _ in range(n)]
 
 
 def dm_env_case(scene: str, seed: int) -> Case:
@@ -113,7 +114,7 @@ def dm_env_case(scene: str, seed: int) -> Case:
 
     env = weldcell.load(scene)
     spec = env.action_spec()
-    actions = _uniform(np.random.default_rng(seed), spec.minimum, spec.maximum, ACTION_POOL)
+    actions = _uniform(np.random.default_rng(seed), spec.minimum, spec.maximum, spec.shape, ACTION_POOL)
     env.reset()
     state = {"i": 0}
 
@@ -132,7 +133,7 @@ def dm_env_case(scene: str, seed: int) -> Case:
 def _parallel_actions(env: Any, seed: int) -> list[dict[str, np.ndarray]]:
     rng = np.random.default_rng(seed)
     spaces = {a: env.action_space(a) for a in env.possible_agents}
-    return [{a: _uniform(rng, s.low, s.high, 1)[0].astype(s.dtype) for a, s in spaces.items()} for _ in range(ACTION_POOL)]
+    return [{a: _uniform(rng, s.low, s.high, s.shape, 1)[0].astype(s.dtype) for a, s in spaces.items()} for _ in range(ACTION_POOL)]
 
 
 def _parallel_runner(env: Any, actions: list[dict[str, np.ndarray]], seed: int) -> Callable[[int], None]:
@@ -175,7 +176,7 @@ def mj_step_case(scene: str, seed: int, substeps: int, episode_steps: int = 200)
 
     model = load_scene(scene).compile()
     data = mujoco.MjData(model)
-    ctrl = _uniform(np.random.default_rng(seed), -np.ones(model.nu), np.ones(model.nu), ACTION_POOL)
+    ctrl = _uniform(np.random.default_rng(seed), -1.0, 1.0, (model.nu,), ACTION_POOL)
     state = {"i": 0}
 
     def run(n: int) -> None:
@@ -203,7 +204,7 @@ def point_mass_case(seed: int) -> Case:
 
     env = suite.load("point_mass", "easy", task_kwargs={"random": seed})
     spec = env.action_spec()
-    actions = _uniform(np.random.default_rng(seed), spec.minimum, spec.maximum, ACTION_POOL)
+    actions = _uniform(np.random.default_rng(seed), spec.minimum, spec.maximum, spec.shape, ACTION_POOL)
     env.reset()
     state = {"i": 0}
 
