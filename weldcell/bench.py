@@ -476,14 +476,19 @@ def profile_env(target: str, scene: str = "paper", steps: int = 5000, seed: int 
     return plain_us, rows
 
 
-def format_profile(plain_us: float, rows: list[ProfileRow], top: int = 25, only_weldcell: bool = False) -> str:
-    """The profile as a table: µs per step, self and cumulative."""
+def format_profile(
+    plain_us: float, rows: list[ProfileRow], top: int = 25, only_weldcell: bool = False, sort: str = "self"
+) -> str:
+    """The profile as a table: µs per step, self and cumulative, sorted by ``"self"`` or ``"total"``."""
     profiled_us = sum(r.self_us for r in rows)
     lines = [
         f"{plain_us:.1f} us/step without the profiler, {profiled_us:.1f} us/step under cProfile "
         "(per-call overhead inflates small functions)",
         f"{'self us':>8} {'total us':>9} {'calls':>6}  function",
     ]
-    shown = [r for r in rows if not only_weldcell or r.function.startswith("weldcell")][:top]
+    if sort not in ("self", "total"):
+        raise OptionError(f"--sort {sort}: choose self or total")
+    key = (lambda r: r.self_us) if sort == "self" else (lambda r: r.total_us)
+    shown = sorted((r for r in rows if not only_weldcell or r.function.startswith("weldcell")), key=key, reverse=True)[:top]
     lines += [f"{r.self_us:8.1f} {r.total_us:9.1f} {r.calls_per_step:6.1f}  {r.function}" for r in shown]
     return "\n".join(lines)

@@ -55,6 +55,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     profile.add_argument("--steps", type=int, default=5000, help="control steps to profile (default: %(default)s)")
     profile.add_argument("--top", type=int, default=30, help="rows to print (default: %(default)s)")
     profile.add_argument("--weldcell-only", action="store_true", help="only functions in weldcell's own files")
+    profile.add_argument("--sort", choices=("self", "total"), default="self", help="sort by self or cumulative time (default: %(default)s)")
     profile.set_defaults(func=_profile)
 
 
@@ -104,5 +105,5 @@ def _profile(args: argparse.Namespace) -> int:
         raise OptionError(f"--steps {args.steps}: profile at least one step")
     plain_us, rows = bench.profile_env(args.target, args.scene, args.steps)
     print(f"{args.target} on {args.scene}, {args.steps} random-action steps")
-    print(bench.format_profile(plain_us, rows, top=args.top, only_weldcell=args.weldcell_only))
+    print(bench.format_profile(plain_us, rows, top=args.top, only_weldcell=args.weldcell_only, sort=args.sort))
     return 0
