@@ -42,7 +42,7 @@ class ReplayBuffer:
 
     _FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
 
-    def __init__(self, capacity: int, n_agents: int, obs_dim: int, act_dim: int, seed: int | None = None) -> None:
+    def __init__(self, capacity: int, n_agents: int, obs_dim: int, act_dim: int, seed: int | np.random.SeedSequence | None = None) -> None:
         self.capacity = int(capacity)
         self.n_agents, self.obs_dim, self.act_dim = n_agents, obs_dim, act_dim
         self.obs = np.zeros((capacity, n_agents, obs_dim), np.float32)

@@ -11,7 +11,7 @@ class GaussianNoise:
     The paper uses N(0, 1) throughout (``decay_episodes=0``).
     """
 
-    def __init__(self, std_start: float, std_end: float, decay_episodes: int, seed: int | None = None) -> None:
+    def __init__(self, std_start: float, std_end: float, decay_episodes: int, seed: int | np.random.SeedSequence | None = None) -> None:
         self.std_start, self.std_end, self.decay_episodes = std_start, std_end, decay_episodes
         self.rng = np.random.default_rng(seed)
 

@@ -1,0 +1,108 @@
+"""``weldcell evaluate``: roll out a trained checkpoint (deterministic) or a scripted policy.
+
+Prints the metrics of :func:`weldcell.evaluation.summarize` and writes them,
+with every episode, to a JSON file. A checkpoint brings its scene and task
+options; ``--scene`` and the ``--task-*`` flags override them (e.g. evaluate a
+policy trained on ``paper`` on ``paper_b``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from weldcell.cli.train import add_task_flags, task_options_from_args
+from weldcell.errors import OptionError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "evaluate",
+        help="evaluate a checkpoint (deterministic policy) or a scripted policy; print and write JSON",
+        description="Evaluate a policy over N episodes: completion rate, collisions, makespan, path length, return.",
+    )
+    which = parser.add_mutually_exclusive_group(required=True)
+    which.add_argument("--checkpoint", type=Path, metavar="C", help="a .pt checkpoint or a run folder (its best.pt)")
+    which.add_argument("--policy", metavar="NAME", help="a scripted policy instead: greedy, random, planner")
+    parser.add_argument("--scene", default=None, help="scene name or MJCF file (default: the checkpoint's, else paper)")
+    parser.add_argument("--episodes", type=int, default=100, metavar="N", help="evaluation episodes (default: 100)")
+    parser.add_argument("--seed", type=int, default=0, help="episode k resets with seed SEED+k (default: 0)")
+    parser.add_argument("--out", type=Path, default=None, metavar="FILE", help="JSON output (default: beside the checkpoint, or runs/eval/)")
+    parser.add_argument("--device", default="auto", help="torch device for a checkpoint: auto, cpu, cuda (default: auto)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run, _task_fields=add_task_flags(parser, note="default: the checkpoint's, else"))
+
+
+def _stem(scene: str) -> str:
+    return Path(scene).stem if scene.endswith(".xml") else scene
+
+
+def load_any_policy(checkpoint: Path | None, policy: str | None, device: str = "auto", seed: int = 0) -> tuple[Any, str, dict[str, Any], str]:
+    """(policy, label, task options, scene) of a checkpoint or of a scripted policy by name."""
+    if checkpoint is not None:
+        from agents.checkpoint import load_checkpoint
+        from agents.maddpg import resolve_device
+        from agents.policy import policy_from_payload
+
+        dev = resolve_device(device)
+        payload = load_checkpoint(checkpoint, map_location=dev)
+        return policy_from_payload(payload, dev, str(checkpoint)), str(checkpoint), dict(payload["task"]), str(payload["scene"])
+    from weldcell.policies import make_policy
+
+    return make_policy(policy, seed=seed), str(policy), {}, "paper"
+
+
+def default_output(checkpoint: Path | None, policy: str | None, scene: str) -> Path:
+    if checkpoint is not None:
+        run_dir = checkpoint if checkpoint.is_dir() else checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent
+        tag = "best" if checkpoint.is_dir() else checkpoint.stem
+        return run_dir / f"eval_{tag}_{_stem(scene)}.json"
+    return Path("runs") / "eval" / f"{policy}_{_stem(scene)}.json"
+
+
+def run_evaluation(
+    checkpoint: Path | None = None,
+    policy: str | None = None,
+    scene: str | None = None,
+    episodes: int = 100,
+    seed: int = 0,
+    task_overrides: dict[str, Any] | None = None,
+    device: str = "auto",
+    progress: bool = True,
+    record_trajectories: bool = False,
+):
+    """Evaluate a checkpoint or a scripted policy; returns the :class:`weldcell.evaluation.Evaluation`."""
+    import weldcell
+    from weldcell.evaluation import evaluate
+
+    if episodes < 1:
+        raise OptionError(f"--episodes {episodes}: evaluate at least 1 episode")
+    agent, label, task, default_scene = load_any_policy(checkpoint, policy, device, seed)
+    task.update(task_overrides or {})
+    scene = scene or default_scene
+    env = weldcell.parallel_env(scene, **task)
+    from tqdm import tqdm
+
+    with tqdm(total=episodes, desc=f"evaluate {_stem(scene)}", unit="ep", disable=not progress, file=sys.stderr) as bar:
+        evaluation = evaluate(
+            env, agent, episodes, seed=seed, label=label, record_trajectories=record_trajectories, on_episode=lambda _: bar.update(1)
+        )
+    evaluation.scene = scene
+    return evaluation
+
+
+def run(args: argparse.Namespace) -> int:
+    from weldcell.evaluation import format_metrics
+
+    overrides = task_options_from_args(args, args._task_fields)
+    evaluation = run_evaluation(
+        args.checkpoint, args.policy, args.scene, args.episodes, args.seed, overrides, args.device, not args.no_progress
+    )
+    out = args.out or default_output(args.checkpoint, args.policy, evaluation.scene)
+    evaluation.write_json(out)
+    print(f"policy {evaluation.policy} on {evaluation.scene}")
+    print(format_metrics(evaluation.metrics))
+    print(f"written to {out}")
+    return 0

@@ -1,0 +1,212 @@
+"""Policy-agnostic evaluation over the PettingZoo env.
+
+Any :class:`weldcell.policies.Policy` (scripted, planner, or a trained
+checkpoint loaded by the CLI) is rolled out by :func:`run_episode`; all the
+numbers a report needs are computed from those episodes in one place,
+:func:`summarize`, so a new metric is one line there.
+
+Definitions (per episode):
+
+- *completed*: every arc welded (the env terminated), within the time limit;
+- *makespan*: control steps until the last arc is welded (completed episodes only);
+- *obstacle collision*: some robot touched an obstacle at some step (eq. 5's test);
+- *robot collision*: some pair of robots touched at some step;
+- *path length*: metres travelled by each robot, welding included.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from weldcell.policies import Policy
+
+
+@dataclass
+class EpisodeResult:
+    """What one rollout of a policy did."""
+
+    seed: int | None
+    """Seed passed to ``env.reset`` (it draws the start jitter)."""
+    steps: int
+    """Control steps taken (≤ the time limit)."""
+    completed: bool
+    """Every arc was welded (a real terminal state)."""
+    arcs_welded: int
+    """Arcs welded by the end of the episode."""
+    makespan_steps: int | None
+    """Steps until the last arc was welded; None when the episode did not complete."""
+    obstacle_contact_steps: int
+    """Robot-steps in contact with an obstacle (0 means the episode touched no obstacle)."""
+    robot_contact_steps: int
+    """Robot-steps in contact with another robot (each robot of a touching pair counts)."""
+    returns: list[float]
+    """Undiscounted return of each robot (eq. 2 summed over the episode)."""
+    path_length_m: list[float]
+    """Distance travelled by each robot, metres."""
+    trajectory: np.ndarray | None = field(default=None, repr=False)
+    """(steps + 1, n_robots, 2) positions in metres, when recorded."""
+
+    @property
+    def obstacle_collision(self) -> bool:
+        return self.obstacle_contact_steps > 0
+
+    @property
+    def robot_collision(self) -> bool:
+        return self.robot_contact_steps > 0
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.pop("trajectory")
+        return d
+
+
+def run_episode(env: Any, policy: Policy, seed: int | None = None, record_trajectory: bool = False) -> EpisodeResult:
+    """Roll ``policy`` out for one episode of the PettingZoo ``env``."""
+    observations, infos = env.reset(seed=seed)
+    policy.reset(env)
+    agents = list(env.possible_agents)
+    returns = np.zeros(len(agents))
+    obstacle_steps = robot_steps = steps = 0
+    terminated = False
+    positions = [np.array(env.task.positions, float)] if record_trajectory else None
+    while env.agents:
+        actions = policy.act(observations)
+        observations, rewards, terminations, truncations, infos = env.step(actions)
+        steps += 1
+        returns += [rewards[a] for a in agents]
+        obstacle_steps += sum(bool(infos[a]["obstacle_collision"]) for a in agents)
+        robot_steps += sum(bool(infos[a]["robot_collision"]) for a in agents)
+        terminated = any(terminations.values())
+        if positions is not None:
+            positions.append(np.array(env.task.positions, float))
+    return EpisodeResult(
+        seed=seed,
+        steps=steps,
+        completed=terminated,
+        arcs_welded=int(infos[agents[0]]["arcs_welded"]),
+        makespan_steps=steps if terminated else None,
+        obstacle_contact_steps=obstacle_steps,
+        robot_contact_steps=robot_steps,
+        returns=returns.tolist(),
+        path_length_m=[float(infos[a]["path_length_m"]) for a in agents],
+        trajectory=np.stack(positions) if positions is not None else None,
+    )
+
+
+def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = None) -> dict[str, Any]:
+    """Every reported metric, from a list of episodes (the one place to add one).
+
+    Rates are fractions of episodes in [0, 1]. ``makespan_steps_mean`` is over
+    completed episodes only (None if none completed);
+    ``makespan_steps_censored_mean`` counts an incomplete episode as
+    ``time_limit_steps``, so policies that fail are not flattered.
+    """
+    n = len(episodes)
+    if n == 0:
+        raise ValueError("summarize() needs at least one episode")
+    completed = np.array([e.completed for e in episodes])
+    makespans = [e.makespan_steps for e in episodes if e.makespan_steps is not None]
+    limit = time_limit_steps if time_limit_steps is not None else max(e.steps for e in episodes)
+    paths = np.array([e.path_length_m for e in episodes])  # (episodes, robots)
+    returns = np.array([e.returns for e in episodes])
+    obstacle = np.array([e.obstacle_collision for e in episodes])
+    robot = np.array([e.robot_collision for e in episodes])
+    clean = completed & ~obstacle & ~robot
+    return {
+        "episodes": n,
+        "completion_rate": float(completed.mean()),
+        "arcs_welded_mean": float(np.mean([e.arcs_welded for e in episodes])),
+        "obstacle_collision_rate": float(obstacle.mean()),
+        "obstacle_free_rate": float((~obstacle).mean()),
+        "robot_collision_rate": float(robot.mean()),
+        "robot_contact_steps_mean": float(np.mean([e.robot_contact_steps for e in episodes])),
+        "clean_success_rate": float(clean.mean()),
+        "makespan_steps_mean": float(np.mean(makespans)) if makespans else None,
+        "makespan_steps_std": float(np.std(makespans)) if makespans else None,
+        "makespan_steps_censored_mean": float(np.mean([e.makespan_steps or limit for e in episodes])),
+        "path_length_m_per_robot": paths.mean(axis=0).tolist(),
+        "path_length_m_total": float(paths.sum(axis=1).mean()),
+        "return_per_robot": returns.mean(axis=0).tolist(),
+        "return_mean": float(returns.sum(axis=1).mean()),
+        "steps_mean": float(np.mean([e.steps for e in episodes])),
+    }
+
+
+def score(metrics: dict[str, Any]) -> tuple[float, float, float]:
+    """Order of merit used to pick the best checkpoint: clean successes, then completions, then speed."""
+    return (metrics["clean_success_rate"], metrics["completion_rate"], -metrics["makespan_steps_censored_mean"])
+
+
+@dataclass
+class Evaluation:
+    """Episodes of one policy and their summary."""
+
+    policy: str
+    """What was evaluated (a checkpoint path or a scripted policy's name)."""
+    scene: str
+    """The scene it ran on."""
+    metrics: dict[str, Any]
+    """Output of :func:`summarize`."""
+    episodes: list[EpisodeResult]
+    """Per-episode results (with trajectories if recorded)."""
+
+    def to_dict(self, with_episodes: bool = True) -> dict[str, Any]:
+        d: dict[str, Any] = {"policy": self.policy, "scene": self.scene, "metrics": self.metrics}
+        if with_episodes:
+            d["episodes"] = [e.to_dict() for e in self.episodes]
+        return d
+
+    def write_json(self, path: str | os.PathLike) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        return path
+
+
+def evaluate(
+    env: Any,
+    policy: Policy,
+    episodes: int,
+    seed: int = 0,
+    record_trajectories: bool = False,
+    label: str = "",
+    on_episode: Callable[[EpisodeResult], None] | None = None,
+) -> Evaluation:
+    """Run ``episodes`` rollouts with reset seeds ``seed, seed+1, ...`` and summarise them."""
+    results = []
+    for k in range(episodes):
+        result = run_episode(env, policy, seed=seed + k, record_trajectory=record_trajectories)
+        results.append(result)
+        if on_episode is not None:
+            on_episode(result)
+    metrics = summarize(results, env.task.config.time_limit_steps)
+    scene = str(env.scene.source) if env.scene.source is not None else env.scene.label
+    return Evaluation(policy=label or type(policy).__name__, scene=scene, metrics=metrics, episodes=results)
+
+
+def format_metrics(metrics: dict[str, Any]) -> str:
+    """A few aligned lines for the terminal."""
+
+    def pct(x: float) -> str:
+        return f"{100 * x:5.1f}%"
+
+    makespan = metrics["makespan_steps_mean"]
+    lines = [
+        f"episodes              {metrics['episodes']}",
+        f"completion (all arcs) {pct(metrics['completion_rate'])}   arcs welded/episode {metrics['arcs_welded_mean']:.2f}",
+        f"obstacle collision    {pct(metrics['obstacle_collision_rate'])} of episodes",
+        f"robot-robot collision {pct(metrics['robot_collision_rate'])} of episodes",
+        f"makespan              {'-' if makespan is None else f'{makespan:.1f}'} steps (completed episodes)",
+        "path length           "
+        + "  ".join(f"{p:.2f}" for p in metrics["path_length_m_per_robot"])
+        + f"  total {metrics['path_length_m_total']:.2f} m",
+        f"mean return           {metrics['return_mean']:.2f}",
+    ]
+    return "\n".join(lines)
