@@ -1,0 +1,297 @@
+"""Random welding cells built with ``mujoco.MjSpec`` (SPEC §2: "scenes can also be generated").
+
+:func:`generate_scene` lays out n robots, m arcs and k obstacles at random in
+the workspace and returns the spec; :func:`write_scene` saves it as one
+self-contained MJCF file (the shared pieces of ``assets/common/`` are written
+inline) that follows the naming convention, so ``weldcell scene check`` and
+:func:`weldcell.scene.load_scene` accept it and a user can edit it by hand.
+
+A layout is drawn by rejection sampling, obstacles first, then arcs, then
+robots, and kept only when it is valid (:class:`GeneratorConfig` gives the
+numbers):
+
+- obstacles lie inside the workspace with room to pass between them;
+- an arc (a straight seam) keeps ``clearance_m`` from every obstacle grown by
+  the robot's radius, so it never crosses one, and keeps ``arc_gap_m`` from
+  every other arc (more than twice the task's capture radius of 0.05 m, so
+  finishing one seam never captures another by accident);
+- robots start outside every obstacle (with the same clearance), apart from
+  each other and away from the seams;
+- every start and every seam end can reach every seam start along an
+  obstacle-free path (the reference planner's roadmap, inflated by the
+  robot's radius plus the planner's margin).
+
+The same (n, m, k, seed) always gives the same scene.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from weldcell.errors import OptionError, SceneError
+from weldcell.planning.geometry import TangentGraph, segment_clearance
+from weldcell.scene import ASSETS_DIR, WORKSPACE_HALF_M
+
+_RANDOM_RE = re.compile(r"^random:(\d+),(\d+),(\d+)$")
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    """Sizes and spacings of generated layouts, metres."""
+
+    robot_radius_m: float = 0.01
+    """Robot radius D_i (the paper's 0.01 m)."""
+    obstacle_radius_m: tuple[float, float] = (0.06, 0.12)
+    """Obstacle radii are drawn uniformly from this range (the paper uses 0.08 m)."""
+    arc_length_m: tuple[float, float] = (0.15, 0.4)
+    """Seam lengths are drawn uniformly from this range."""
+    inset_m: float = 0.1
+    """Robots and seam endpoints stay this far inside the walls."""
+    clearance_m: float = 0.05
+    """Gap kept between a seam or a robot start and an obstacle grown by the robot's radius."""
+    obstacle_gap_m: float = 0.12
+    """Gap kept between two obstacles, so robots can pass between them."""
+    arc_gap_m: float = 0.12
+    """Distance kept between two seams."""
+    robot_gap_m: float = 0.1
+    """Distance kept between two robot starts, and between a robot start and a seam."""
+    planner_margin_m: float = 0.03
+    """Obstacle margin under which reachability is checked (the reference planner's default)."""
+    tries: int = 2000
+    """Attempts to place each object before the layout is drawn again."""
+    layouts: int = 50
+    """Layouts drawn before giving up with an error."""
+
+
+def parse_random_scene(text: str) -> tuple[int, int, int] | None:
+    """``"random:N,M,K"`` -> (n robots, m arcs, k obstacles); None when ``text`` does not start with ``random:``."""
+    if not isinstance(text, str) or not text.startswith("random:"):
+        return None
+    match = _RANDOM_RE.match(text.replace(" ", ""))
+    if not match:
+        raise OptionError(f"--scene {text!r}: write random:N,M,K (robots, arcs, obstacles), e.g. random:3,4,2")
+    n, m, k = (int(g) for g in match.groups())
+    _check_counts(n, m, k, f"--scene {text}")
+    return n, m, k
+
+
+def _check_counts(n: int, m: int, k: int, where: str) -> None:
+    if n < 2:
+        raise OptionError(f"{where}: {n} robot(s); the cell needs at least 2 robots")
+    if m < n:
+        raise OptionError(f"{where}: {m} arc(s) for {n} robots; the task needs at least as many arcs as robots")
+    if k < 0:
+        raise OptionError(f"{where}: {k} obstacles; give a number >= 0")
+
+
+def generate_scene(
+    n_robots: int, n_arcs: int, n_obstacles: int, seed: int = 0, config: GeneratorConfig | None = None
+) -> mujoco.MjSpec:
+    """A random valid cell with ``n_robots`` robots, ``n_arcs`` arcs and ``n_obstacles`` obstacles.
+
+    Deterministic per ``seed``. Raises OptionError when the counts are
+    impossible or the layout does not fit in the workspace.
+    """
+    cfg = config or GeneratorConfig()
+    where = f"generate --robots {n_robots} --arcs {n_arcs} --obstacles {n_obstacles}"
+    _check_counts(n_robots, n_arcs, n_obstacles, where)
+    rng = np.random.default_rng(seed)
+    for _ in range(cfg.layouts):
+        layout = _draw_layout(rng, n_robots, n_arcs, n_obstacles, cfg)
+        if layout is not None and _reachable(*layout, cfg):
+            return _build_spec(*layout, cfg, name=f"weldcell_random_{n_robots}_{n_arcs}_{n_obstacles}_seed{seed}")
+    raise OptionError(
+        f"{where} --seed {seed}: could not fit the layout in the workspace after {cfg.layouts} tries; "
+        "use fewer or smaller arcs and obstacles"
+    )
+
+
+def random_scene(n_robots: int, n_arcs: int, n_obstacles: int, seed: int = 0, config: GeneratorConfig | None = None):
+    """:func:`generate_scene`, validated into a :class:`weldcell.scene.Scene`."""
+    from weldcell.scene import scene_from_spec
+
+    return scene_from_spec(generate_scene(n_robots, n_arcs, n_obstacles, seed, config))
+
+
+def write_scene(spec: mujoco.MjSpec, path: str | Path) -> Path:
+    """Write ``spec`` as one self-contained MJCF file; returns the path."""
+    path = Path(path)
+    try:
+        xml = spec.to_xml()
+    except ValueError as exc:
+        raise SceneError(f"{path}: MuJoCo cannot write the scene: {' '.join(str(exc).split())}") from None
+    xml = _motors_as_motor(spec, xml)
+    header = (
+        "<!-- weldcell scene generated by weldcell.generator (robots robot_ID, obstacles obstacle_ID,\n"
+        "     arcs arc_ID_start / arc_ID_end); edit freely, then check with `weldcell scene check FILE`. -->\n"
+    )
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(header + xml)
+    except OSError as exc:
+        raise SceneError(f"{path}: cannot write the scene ({exc.strerror}); pick a writable --out path") from None
+    return path
+
+
+def _motors_as_motor(spec: mujoco.MjSpec, xml: str) -> str:
+    """Write plain force actuators as ``<motor>`` (MjSpec writes ``<general>``), as the convention reads."""
+    for act in spec.actuators:
+        plain = (
+            act.gaintype == mujoco.mjtGain.mjGAIN_FIXED
+            and act.biastype == mujoco.mjtBias.mjBIAS_NONE
+            and act.dyntype == mujoco.mjtDyn.mjDYN_NONE
+            and act.gainprm[0] == 1.0
+            and not np.any(act.gainprm[1:])
+            and not np.any(act.biasprm)
+        )
+        if plain and act.name:
+            xml = xml.replace(f'<general name="{act.name}"', f'<motor name="{act.name}"')
+    try:
+        mujoco.MjSpec.from_string(xml)
+    except ValueError:
+        return spec.to_xml()  # keep MuJoCo's own rendering if the shorthand does not parse
+    return xml
+
+
+# --- sampling ---------------------------------------------------------------
+
+
+def _draw_layout(rng: np.random.Generator, n: int, m: int, k: int, cfg: GeneratorConfig):
+    """(robots (n,2), arc starts (m,2), arc ends (m,2), obstacle centres (k,2), radii (k,)) or None."""
+    half = WORKSPACE_HALF_M - cfg.inset_m
+    rr = cfg.robot_radius_m
+    centers, radii = [], []
+    for _ in range(k):
+        for _ in range(cfg.tries):
+            r = round(float(rng.uniform(*cfg.obstacle_radius_m)), 3)
+            # Keep a robot-sized passage to the walls, so obstacles never seal off a corner.
+            lim = WORKSPACE_HALF_M - r - 2 * (rr + cfg.clearance_m)
+            c = _round(rng.uniform(-lim, lim, 2))
+            if all(np.linalg.norm(c - c2) >= r + r2 + cfg.obstacle_gap_m for c2, r2 in zip(centers, radii)):
+                centers.append(c)
+                radii.append(r)
+                break
+        else:
+            return None
+    centers_a = np.array(centers, float).reshape(-1, 2)
+    keep_out = np.array(radii, float) + rr + cfg.clearance_m
+    starts, ends = [], []
+    for _ in range(m):
+        for _ in range(cfg.tries):
+            a = _round(rng.uniform(-half, half, 2))
+            angle = rng.uniform(-math.pi, math.pi)
+            b = _round(a + rng.uniform(*cfg.arc_length_m) * np.array([math.cos(angle), math.sin(angle)]))
+            if np.any(np.abs(b) > half):
+                continue
+            if np.any(segment_clearance(a, b, centers_a, keep_out) < 0):
+                continue
+            if all(_segment_distance(a, b, s, e) >= cfg.arc_gap_m for s, e in zip(starts, ends)):
+                starts.append(a)
+                ends.append(b)
+                break
+        else:
+            return None
+    robots: list[np.ndarray] = []
+    for _ in range(n):
+        for _ in range(cfg.tries):
+            p = _round(rng.uniform(-half, half, 2))
+            if len(centers) and np.any(np.linalg.norm(centers_a - p, axis=1) < keep_out):
+                continue
+            if any(np.linalg.norm(p - q) < cfg.robot_gap_m for q in robots):
+                continue
+            if any(_point_segment_distance(p, s, e) < cfg.robot_gap_m for s, e in zip(starts, ends)):
+                continue
+            robots.append(p)
+            break
+        else:
+            return None
+    return np.array(robots), np.array(starts), np.array(ends), centers_a, np.array(radii, float)
+
+
+def _round(x: np.ndarray) -> np.ndarray:
+    # Positions are written with 4 decimals; check the values the file will hold.
+    return np.round(x, 4)
+
+
+def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    d = b - a
+    t = float(np.clip(np.dot(p - a, d) / np.dot(d, d), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + t * d)))
+
+
+def _segment_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> float:
+    """Shortest distance between segments a-b and c-d (0 when they cross)."""
+
+    def orient(p, q, r) -> float:
+        return float((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+
+    if orient(a, b, c) * orient(a, b, d) < 0 and orient(c, d, a) * orient(c, d, b) < 0:
+        return 0.0
+    return min(
+        _point_segment_distance(a, c, d),
+        _point_segment_distance(b, c, d),
+        _point_segment_distance(c, a, b),
+        _point_segment_distance(d, a, b),
+    )
+
+
+def _reachable(robots, starts, ends, centers, radii, cfg: GeneratorConfig) -> bool:
+    """Every robot start and seam end reaches every seam start around the obstacles (planner inflation)."""
+    points = np.concatenate([robots, starts, ends])
+    inflated = radii + cfg.robot_radius_m + cfg.planner_margin_m
+    half = WORKSPACE_HALF_M - cfg.robot_radius_m - cfg.planner_margin_m
+    dist = TangentGraph(points, centers, inflated, (-half, half)).distances()
+    n, m = len(robots), len(starts)
+    sources = np.r_[0:n, n + m : n + 2 * m]
+    return bool(np.isfinite(dist[np.ix_(sources, np.arange(n, n + m))]).all())
+
+
+# --- building the spec --------------------------------------------------------
+
+
+def _base_spec(name: str) -> mujoco.MjSpec:
+    """The bundled cell (options, floor, walls, camera ``top``, materials) with nothing in it."""
+    common = ASSETS_DIR / "common"
+    includes = "".join(f'<include file="{common / f}"/>' for f in ("visual.xml", "materials.xml", "cell.xml"))
+    spec = mujoco.MjSpec.from_string(f'<mujoco model="{name}">{includes}</mujoco>')
+    spec.modelname = name
+    return spec
+
+
+def _build_spec(robots, starts, ends, centers, radii, cfg: GeneratorConfig, name: str) -> mujoco.MjSpec:
+    spec = _base_spec(name)
+    robot_class = spec.find_default("robot")
+    world = spec.worldbody
+    for i, p in enumerate(robots):
+        body = world.add_body(name=f"robot_{i}", pos=[float(p[0]), float(p[1]), 0.02])
+        for axis_name, axis in (("x", [1, 0, 0]), ("y", [0, 1, 0])):
+            body.add_joint(default=robot_class, name=f"robot_{i}_{axis_name}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
+        body.add_geom(default=robot_class, name=f"robot_{i}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[cfg.robot_radius_m, 0, 0], mass=1.0)
+    for k, (c, r) in enumerate(zip(centers, radii)):
+        world.add_geom(
+            name=f"obstacle_{k}",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[float(r), 0.05, 0],
+            pos=[float(c[0]), float(c[1]), 0.05],
+            material="obstacle",
+        )
+    for j, (a, b) in enumerate(zip(starts, ends), start=1):
+        for which, q in (("start", a), ("end", b)):
+            world.add_site(name=f"arc_{j}_{which}", pos=[float(q[0]), float(q[1]), 0.02], size=[0.015, 0, 0], material="arc_site")
+    for i in range(len(robots)):
+        for axis_name in ("x", "y"):
+            spec.add_actuator(
+                default=robot_class,
+                name=f"robot_{i}_{axis_name}",
+                target=f"robot_{i}_{axis_name}",
+                trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                ctrlrange=[-1.0, 1.0],
+                ctrllimited=mujoco.mjtLimited.mjLIMITED_TRUE,
+            )
+    return spec
