@@ -131,3 +131,24 @@ def test_script_wrapper_passes_its_arguments():
         capture_output=True, text=True, timeout=120,
     )
     assert result.returncode == 2 and "--seconds 0" in result.stderr
+
+
+def test_stage_breakdown_builds_the_call_tree_and_restores_everything():
+    import mujoco
+
+    from weldcell import rewards, welding
+
+    originals = (mujoco.mj_step, welding.capture, rewards.distance_reward)
+    plain_us, timed_us, overhead_us, rows = bench.stage_breakdown("pettingzoo", steps=200)
+    by_label = {r.label: r for r in rows}
+    assert rows[0].label == "ParallelEnv.step" and rows[0].depth == 0
+    assert by_label["Environment.step"].depth == 1
+    physics, mj_step = by_label["physics.step"], by_label["mujoco.mj_step"]
+    assert mj_step.depth == physics.depth + 1
+    assert rows.index(physics) < rows.index(mj_step)
+    # Inclusive time covers the children; self time is what is left.
+    assert physics.total_us >= mj_step.total_us + physics.self_us - 1e-6
+    assert mj_step.calls_per_step >= 1.0
+    assert plain_us > 0 and timed_us > 0 and 0 <= overhead_us < 20
+    assert (mujoco.mj_step, welding.capture, rewards.distance_reward) == originals
+    assert "physics.step" in bench.format_stages(plain_us, timed_us, overhead_us, rows)

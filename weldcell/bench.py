@@ -492,3 +492,183 @@ def format_profile(
     shown = sorted((r for r in rows if not only_weldcell or r.function.startswith("weldcell")), key=key, reverse=True)[:top]
     lines += [f"{r.self_us:8.1f} {r.total_us:9.1f} {r.calls_per_step:6.1f}  {r.function}" for r in shown]
     return "\n".join(lines)
+
+
+# --- stage breakdown ---------------------------------------------------------------
+
+
+@dataclass
+class StageRow:
+    """One timed function of the step's data path, with its place in the call tree."""
+
+    label: str
+    """E.g. ``task.after_step`` or ``mujoco.mj_step``."""
+    depth: int
+    """Nesting depth in the call tree (0 = the env's step)."""
+    calls_per_step: float
+    total_us: float
+    """Inclusive microseconds per control step."""
+    self_us: float
+    """Exclusive microseconds per control step (not in a timed child)."""
+
+
+class _StageTimer:
+    """Inclusive/exclusive wall time of wrapped callables, nesting tracked with a stack."""
+
+    def __init__(self) -> None:
+        self.total: dict[str, float] = {}
+        self.own: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+        self.parent: dict[str, str | None] = {}
+        self._stack: list[list[Any]] = []  # [label, time spent in timed children]
+
+    def wrap(self, label: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        clock = time.perf_counter
+        stack = self._stack
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            frame = [label, 0.0]
+            self.parent.setdefault(label, stack[-1][0] if stack else None)
+            stack.append(frame)
+            start = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                elapsed = clock() - start
+                stack.pop()
+                if stack:
+                    stack[-1][1] += elapsed
+                self.total[label] = self.total.get(label, 0.0) + elapsed
+                self.own[label] = self.own.get(label, 0.0) + elapsed - frame[1]
+                self.calls[label] = self.calls.get(label, 0) + 1
+
+        return timed
+
+    def overhead_us(self) -> float:
+        """What one timed call adds to its caller's time, microseconds."""
+        probe = _StageTimer()
+        noop = probe.wrap("noop", lambda: None)
+        n = 20000
+        start = time.perf_counter()
+        for _ in range(n):
+            noop()
+        wrapped = time.perf_counter() - start
+        plain_fn = lambda: None  # noqa: E731
+        start = time.perf_counter()
+        for _ in range(n):
+            plain_fn()
+        return max(0.0, (wrapped - (time.perf_counter() - start)) / n * 1e6)
+
+
+class _TimedCallable:
+    """Stands in for a callable object (the observer) so its ``__call__`` can be timed."""
+
+    def __init__(self, inner: Any, timed_call: Callable[..., Any]) -> None:
+        self._inner = inner
+        self._timed_call = timed_call
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return self._timed_call(*args, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+
+def stage_breakdown(
+    target: str, scene: str = "paper", steps: int = 5000, seed: int = 0
+) -> tuple[float, float, float, list[StageRow]]:
+    """Wall time per control step of each stage of the data path, without cProfile's distortion.
+
+    Wraps the env's step, the Task's hooks, the physics step, the welding and
+    reward functions and MuJoCo's ``mj_step``/``mj_kinematics`` with timers
+    (whichever of them exist), runs ``steps`` random-action steps and returns
+    (µs/step plain, µs/step instrumented, µs one timer adds, rows in call-tree order).
+    A stage's self time is its time outside any timed child: for the env's
+    step that is dm_control's (or the adapter's) own overhead.
+    """
+    import mujoco
+
+    from weldcell import rewards, welding
+
+    makers = {"dm_env": dm_env_case, "pettingzoo": pettingzoo_case}
+    if target not in makers:
+        raise OptionError(f"--target {target}: choose one of {', '.join(makers)}")
+    case = makers[target](scene, seed)
+    case.run(200)
+    start = time.perf_counter()
+    case.run(steps)
+    plain_us = (time.perf_counter() - start) / steps * 1e6
+
+    # The case's env is reachable through the closure of its run function.
+    env = next(c.cell_contents for c in case.run.__closure__ or () if hasattr(c.cell_contents, "step"))
+    environment = getattr(env, "environment", env)
+    physics, task = environment.physics, environment.task
+    timer = _StageTimer()
+    patches: list[tuple[Any, str, Any, bool]] = []  # (owner, attribute, original, was instance attribute)
+
+    def patch(owner: Any, attribute: str, label: str) -> None:
+        original = getattr(owner, attribute, None)
+        if original is None or not callable(original):
+            return
+        own = attribute in getattr(owner, "__dict__", {})
+        patches.append((owner, attribute, original, own))
+        setattr(owner, attribute, timer.wrap(label, original))
+
+    if environment is not env:
+        patch(env, "step", "ParallelEnv.step")
+        patch(env, "_record_trails", "adapter._record_trails")
+        patch(env, "robot_info", "adapter.robot_info")
+    patch(environment, "step", "Environment.step")
+    for name in ("before_step", "after_step", "get_reward", "get_termination", "get_observation"):
+        patch(task, name, f"task.{name}")
+    patch(physics, "step", "physics.step")
+    patch(mujoco, "mj_step", "mujoco.mj_step")
+    patch(mujoco, "mj_kinematics", "mujoco.mj_kinematics")
+    for name in ("advance", "capture", "claimable"):
+        patch(welding, name, f"welding.{name}")
+    for name in dir(rewards):
+        if name.endswith(("_reward", "_contacts")) and callable(getattr(rewards, name)):
+            patch(rewards, name, f"rewards.{name}")
+    observer = getattr(task, "observer", None)
+    if observer is not None:
+        patch(observer, "proximity", "observer.proximity")
+        task.observer = _TimedCallable(observer, timer.wrap("observer.__call__", observer.__call__))
+    try:
+        start = time.perf_counter()
+        case.run(steps)
+        instrumented_us = (time.perf_counter() - start) / steps * 1e6
+    finally:
+        if observer is not None:
+            task.observer = observer
+        for owner, attribute, original, own in reversed(patches):
+            if own or isinstance(owner, type(mujoco)):
+                setattr(owner, attribute, original)
+            else:
+                delattr(owner, attribute)  # back to the class's method
+
+    children: dict[str | None, list[str]] = {}
+    for label in timer.total:  # first-call order = data-path order
+        children.setdefault(timer.parent[label], []).append(label)
+    rows: list[StageRow] = []
+
+    def walk(parent: str | None, depth: int) -> None:
+        for label in children.get(parent, []):
+            rows.append(
+                StageRow(label, depth, timer.calls[label] / steps, timer.total[label] / steps * 1e6, timer.own[label] / steps * 1e6)
+            )
+            walk(label, depth + 1)
+
+    walk(None, 0)
+    return plain_us, instrumented_us, timer.overhead_us(), rows
+
+
+def format_stages(plain_us: float, instrumented_us: float, overhead_us: float, rows: list[StageRow]) -> str:
+    """The stage breakdown as an indented call tree."""
+    lines = [
+        f"{plain_us:.1f} us/step plain, {instrumented_us:.1f} us/step with timers "
+        f"(each timed call adds ~{overhead_us:.2f} us to its caller's self time)",
+        f"{'total us':>9} {'self us':>8} {'calls':>6}  stage",
+    ]
+    for r in rows:
+        lines.append(f"{r.total_us:9.1f} {r.self_us:8.1f} {r.calls_per_step:6.2f}  {'  ' * r.depth}{r.label}")
+    return "\n".join(lines)

@@ -47,14 +47,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     profile = sub.add_parser(
         "profile",
-        help="cProfile one env's step: microseconds per step by function",
-        description="Where the time of one control step goes (cProfile), in microseconds per step.",
+        help="where one env step's time goes: stage timers and cProfile, microseconds per step",
+        description=(
+            "Where the time of one control step goes, in microseconds per step: first wall-clock timers "
+            "around each stage of the data path (env step, task hooks, physics, mj_step, welding, rewards, "
+            "observer), then cProfile's per-function table."
+        ),
     )
     profile.add_argument("--target", choices=("dm_env", "pettingzoo"), default="dm_env", help="which env (default: %(default)s)")
     profile.add_argument("--scene", default=defaults.scene, help="bundled scene name or MJCF path (default: %(default)s)")
     profile.add_argument("--steps", type=int, default=5000, help="control steps to profile (default: %(default)s)")
     profile.add_argument("--top", type=int, default=30, help="rows to print (default: %(default)s)")
     profile.add_argument("--weldcell-only", action="store_true", help="only functions in weldcell's own files")
+    profile.add_argument("--no-cprofile", action="store_true", help="only the stage timers")
     profile.add_argument("--sort", choices=("self", "total"), default="self", help="sort by self or cumulative time (default: %(default)s)")
     profile.set_defaults(func=_profile)
 
@@ -103,7 +108,12 @@ def _profile(args: argparse.Namespace) -> int:
 
     if args.steps < 1:
         raise OptionError(f"--steps {args.steps}: profile at least one step")
+    print(f"{args.target} on {args.scene}, {args.steps} random-action steps; machine: {bench.machine_line()}")
+    print("\nStages of the data path (wall-clock timers, call tree):")
+    print(bench.format_stages(*bench.stage_breakdown(args.target, args.scene, args.steps)))
+    if args.no_cprofile:
+        return 0
     plain_us, rows = bench.profile_env(args.target, args.scene, args.steps)
-    print(f"{args.target} on {args.scene}, {args.steps} random-action steps")
+    print("\nFunctions (cProfile):")
     print(bench.format_profile(plain_us, rows, top=args.top, only_weldcell=args.weldcell_only, sort=args.sort))
     return 0
