@@ -15,21 +15,28 @@ def test_pure_terms():
     welding = np.array([False, False, True])
     claimable = np.array([True, False, True])
     starts = np.array([[0.0, 0.4], [0.3, 0.4], [0.9, 1.0]])
+    d = rewards.pairwise_distances(positions, starts)
+    np.testing.assert_allclose(d[0], [0.4, 0.5, np.hypot(0.9, 1.0)])
     np.testing.assert_allclose(rewards.welding_reward(welding), [0, 0, 1])
-    # Robot 1 stands on arc 1's start, but arc 1 is not claimable: nearest claimable is arc 0 (0.3) or arc 2.
-    np.testing.assert_allclose(rewards.distance_reward(positions, welding, claimable, starts), [-0.4, -0.3, 0.0])
-    np.testing.assert_allclose(rewards.distance_reward(positions, welding, np.zeros(3, bool), starts), [0, 0, 0])
-    np.testing.assert_allclose(rewards.distance_reward(positions, np.ones(3, bool), claimable, starts), [0, 0, 0])
+    # Robot 1 stands on arc 1's start, but arc 1 is not claimable: its nearest claimable start is arc 0 (0.3 m).
+    np.testing.assert_allclose(rewards.distance_reward(d, welding, claimable), [-0.4, -0.3, 0.0])
+    np.testing.assert_allclose(rewards.distance_reward(d, welding, np.zeros(3, bool)), [0, 0, 0])
+    np.testing.assert_allclose(rewards.distance_reward(d, np.ones(3, bool), claimable), [0, 0, 0])
 
 
 def test_collision_terms():
     radii = np.array([0.01, 0.01, 0.01])
     positions = np.array([[0.0, 0.09], [0.5, 0.5], [0.519, 0.5]])
-    hit = rewards.obstacle_contacts(positions, radii, np.array([[0.0, 0.0]]), np.array([0.08]))
+    d_obstacle = rewards.pairwise_distances(positions, np.array([[0.0, 0.0]]))
+    hit = rewards.obstacle_contacts(d_obstacle, radii, np.array([0.08]))
     assert hit.tolist() == [True, False, False]  # 0.09 <= 0.01 + 0.08
-    assert rewards.robot_contacts(positions, radii).tolist() == [False, True, True]  # 0.019 <= 0.02
-    np.testing.assert_allclose(rewards.collision_reward(hit, rewards.robot_contacts(positions, radii)), [-1, -1, -1])
-    np.testing.assert_allclose(rewards.collision_reward(hit, rewards.robot_contacts(positions, radii), False), [-1, 0, 0])
+    others = rewards.other_robots(3)
+    assert others.tolist() == [[1, 2], [0, 2], [0, 1]]
+    d_nb = np.take_along_axis(rewards.pairwise_distances(positions, positions), others, axis=1)
+    robot_hit = rewards.robot_contacts(d_nb, radii, others)
+    assert robot_hit.tolist() == [False, True, True]  # 0.019 <= 0.02
+    np.testing.assert_allclose(rewards.collision_reward(hit, robot_hit), [-1, -1, -1])
+    np.testing.assert_allclose(rewards.collision_reward(hit, robot_hit, False), [-1, 0, 0])
 
 
 def _paper_step(**options):

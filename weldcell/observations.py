@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from weldcell.rewards import other_robots
 from weldcell.welding import FREE, IN_PROGRESS, WELDED, ArcGeometry, WeldState
 
 SELF_SIZE, ARC_SIZE, NEIGHBOUR_SIZE, OBSTACLE_SIZE = 6, 7, 6, 4
@@ -46,8 +47,32 @@ def observation_layout(n_robots: int, n_arcs: int, n_obstacles: int) -> dict[str
     return layout
 
 
+class Proximity:
+    """Relative positions and distances at one instant, computed once per step.
+
+    The observation (slots and masks) and the rewards (eqs. 4 and 5) both read
+    these, so each pairwise distance is computed once.
+    """
+
+    __slots__ = ("rel_start", "rel_end", "d_start", "rel_obstacle", "d_obstacle", "rel_neighbour", "d_neighbour")
+
+    def __init__(self, positions: np.ndarray, geometry: ArcGeometry, obstacle_centers: np.ndarray, others: np.ndarray) -> None:
+        p = positions[:, None, :]
+        self.rel_start = geometry.starts[None, :, :] - p
+        """(n, m, 2) arc starts relative to each robot."""
+        self.rel_end = geometry.ends[None, :, :] - p
+        self.d_start = np.hypot(self.rel_start[..., 0], self.rel_start[..., 1])
+        """(n, m) distance d(i, j, t) of eq. (4)."""
+        self.rel_obstacle = obstacle_centers[None, :, :] - p
+        self.d_obstacle = np.hypot(self.rel_obstacle[..., 0], self.rel_obstacle[..., 1])
+        """(n, k) ||p_i - p_Ok|| of eq. (5)."""
+        self.rel_neighbour = positions[others] - p
+        self.d_neighbour = np.hypot(self.rel_neighbour[..., 0], self.rel_neighbour[..., 1])
+        """(n, n-1) distance to every other robot, in neighbour-slot order."""
+
+
 class LocalObserver:
-    """Builds the (n, obs_dim) observation matrix; index arrays are computed once."""
+    """Builds the (n, obs_dim) observation matrix; index arrays and buffers are made once."""
 
     def __init__(
         self,
@@ -65,40 +90,55 @@ class LocalObserver:
         n = len(self.robot_radii)
         self.n, self.m, self.k = n, len(geometry.starts), len(self.obstacle_radii)
         # others[i] = indices of every robot but i, in index order (the neighbour slots).
-        self.others = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64).reshape(n, n - 1)
+        self.others = other_robots(n)
         self.size = observation_size(self.n, self.m, self.k)
         self.layout = observation_layout(self.n, self.m, self.k)
+        self._robot_index = np.arange(n)[:, None]
+        # Blocks written in place each step, then concatenated into one float32 row per robot.
+        self._self = np.zeros((n, SELF_SIZE))
+        self._arcs = np.zeros((n, self.m, ARC_SIZE))
+        self._neighbours = np.zeros((n, n - 1, NEIGHBOUR_SIZE))
+        self._neighbours[..., 5] = self.robot_radii[self.others]
+        self._obstacles = np.zeros((n, self.k, OBSTACLE_SIZE))
+        self._obstacles[..., 3] = self.obstacle_radii[None, :]
 
-    def __call__(self, positions: np.ndarray, velocities: np.ndarray, state: WeldState) -> np.ndarray:
-        n, m, k = self.n, self.m, self.k
-        g = self.geometry
+    def proximity(self, positions: np.ndarray) -> Proximity:
+        return Proximity(positions, self.geometry, self.obstacle_centers, self.others)
+
+    def __call__(self, positions: np.ndarray, velocities: np.ndarray, state: WeldState, prox: Proximity | None = None) -> np.ndarray:
+        prox = prox if prox is not None else self.proximity(positions)
         welding = state.robot_arc != FREE
-        own_progress = np.where(welding, state.arc_progress[np.maximum(state.robot_arc, 0)], 0.0)
-        parts = [positions, velocities, welding[:, None], own_progress[:, None]]
+        me = self._self
+        me[:, 0:2] = positions
+        me[:, 2:4] = velocities
+        me[:, 4] = welding
+        me[:, 5] = np.where(welding, state.arc_progress[state.robot_arc], 0.0)
 
         # Arcs: endpoints relative to each robot, and status as three flags.
-        rel_start = g.starts[None, :, :] - positions[:, None, :]
-        rel_end = g.ends[None, :, :] - positions[:, None, :]
-        welded = np.broadcast_to(state.arc_status == WELDED, (n, m))
+        arcs = self._arcs
+        arcs[..., 0:2] = prox.rel_start
+        arcs[..., 2:4] = prox.rel_end
+        arcs[..., 4] = state.arc_status == WELDED
         in_progress = state.arc_status == IN_PROGRESS
-        mine = in_progress[None, :] & (state.arc_robot[None, :] == np.arange(n)[:, None])
-        other = in_progress[None, :] & ~mine
-        parts.append(np.concatenate([rel_start, rel_end, welded[..., None], other[..., None], mine[..., None]], axis=2).reshape(n, 7 * m))
+        mine = in_progress & (state.arc_robot == self._robot_index)
+        arcs[..., 5] = in_progress & ~mine
+        arcs[..., 6] = mine
+        blocks = [me, arcs.reshape(self.n, -1)]
 
-        # Neighbours in fixed slots, masked beyond the sensing radius.
-        if n > 1:
-            rel_p = positions[self.others] - positions[:, None, :]
-            rel_v = velocities[self.others] - velocities[:, None, :]
-            visible = (np.linalg.norm(rel_p, axis=2) <= self.sensing_radius_m)[..., None]
-            radius = self.robot_radii[self.others][..., None]
-            slots = np.concatenate([np.ones_like(radius), rel_p, rel_v, radius], axis=2) * visible
-            parts.append(slots.reshape(n, 6 * (n - 1)))
+        # Neighbours in fixed slots, masked beyond the sensing radius (visible flag 0, zeros).
+        if self.n > 1:
+            nb = self._neighbours
+            visible = prox.d_neighbour <= self.sensing_radius_m
+            nb[..., 0] = visible
+            nb[..., 1:3] = prox.rel_neighbour
+            nb[..., 3:5] = velocities[self.others] - velocities[:, None, :]
+            blocks.append((nb * visible[..., None]).reshape(self.n, -1))
 
         # Obstacles in fixed slots, masked when their surface is beyond the sensing radius.
-        if k:
-            rel_o = self.obstacle_centers[None, :, :] - positions[:, None, :]
-            visible = (np.linalg.norm(rel_o, axis=2) - self.obstacle_radii[None, :] <= self.sensing_radius_m)[..., None]
-            radius = np.broadcast_to(self.obstacle_radii[None, :, None], (n, k, 1))
-            slots = np.concatenate([np.ones_like(radius), rel_o, radius], axis=2) * visible
-            parts.append(slots.reshape(n, 4 * k))
-        return np.concatenate(parts, axis=1, dtype=np.float32)
+        if self.k:
+            ob = self._obstacles
+            visible = prox.d_obstacle - self.obstacle_radii <= self.sensing_radius_m
+            ob[..., 0] = visible
+            ob[..., 1:3] = prox.rel_obstacle
+            blocks.append((ob * visible[..., None]).reshape(self.n, -1))
+        return np.concatenate(blocks, axis=1, dtype=np.float32)

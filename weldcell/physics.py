@@ -110,24 +110,24 @@ class WeldPhysics(dm_mujoco.Physics):
         exactly on the limit.
         """
         m, d = self._raw_model, self._raw_data
-        qvel, dadr, u, vmax = self._qvel, self._dadr, self._u, self.velocity_limit_mps
+        qvel, dadr, vmax = self._qvel, self._dadr, self.velocity_limit_mps
+        u = self._u.tolist()
         dt = m.opt.timestep
         remaining = nstep
+        # Plain Python floats: for a handful of axes this is several times faster than numpy calls.
         while remaining > 0:
-            v = qvel[dadr]
-            # An axis at its limit and pushed further out gets no force.
-            force = np.where((np.abs(v) >= vmax) & (u * v > 0), 0.0, u)
-            pushing = force != 0.0
-            chunk = remaining
-            if pushing.any():
-                f = force[pushing]
-                # Whole substeps before the first axis would pass its limit.
-                to_limit = math.floor(float(((np.copysign(vmax, f) - v[pushing]) / (f * dt)).min()) + 1e-9)
-                if to_limit < 1:
-                    force = (np.clip(v + force * dt, -vmax, vmax) - v) / dt
-                    chunk = 1
-                else:
-                    chunk = min(remaining, to_limit)
+            v = qvel[dadr].tolist()
+            force = [0.0 if (abs(vi) >= vmax and ui * vi > 0) else ui for ui, vi in zip(u, v)]
+            # Whole substeps before the first axis would pass its limit under its own force.
+            to_limit = min(
+                ((vmax if f > 0 else -vmax) - vi) / (f * dt) for f, vi in zip(force, v) if f != 0.0
+            ) if any(force) else math.inf
+            if to_limit < 1 - 1e-9:
+                # The limit is reached within this substep: apply the force that lands exactly on it.
+                force = [(min(vmax, max(-vmax, vi + f * dt)) - vi) / dt for f, vi in zip(force, v)]
+                chunk = 1
+            else:
+                chunk = remaining if to_limit >= remaining else int(to_limit + 1e-9)
             d.ctrl[self._act] = force
             mujoco.mj_step(m, d, chunk)
             remaining -= chunk

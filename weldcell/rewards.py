@@ -36,35 +36,46 @@ def welding_reward(welding: np.ndarray) -> np.ndarray:
     return welding.astype(np.float64)
 
 
-def distance_reward(positions: np.ndarray, welding: np.ndarray, claimable: np.ndarray, arc_starts: np.ndarray) -> np.ndarray:
+def distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndarray) -> np.ndarray:
     """Eq. (4), our reading: minus the distance of each free robot to its nearest claimable arc start.
 
-    positions (n, 2) m; welding (n,) bool; claimable (m,) bool (neither welded
-    nor being welded); arc_starts (m, 2) m. Returns (n,) <= 0.
+    d_start (n, m): d(i, j, t), robot i to the start of arc j, metres;
+    welding (n,) bool (sa(i, t)); claimable (m,) bool (neither welded nor
+    being welded). Returns (n,) <= 0.
     """
-    reward = np.zeros(len(positions))
-    free = ~welding
-    if not free.any() or not claimable.any():
-        return reward
-    starts = arc_starts[claimable]
-    dist = np.linalg.norm(positions[free, None, :] - starts[None, :, :], axis=2)
-    reward[free] = -dist.min(axis=1)
-    return reward
+    if not claimable.any():
+        return np.zeros(len(welding))
+    nearest = d_start[:, claimable].min(axis=1)
+    return np.where(welding, 0.0, -nearest)
 
 
-def obstacle_contacts(positions: np.ndarray, robot_radii: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """(n,) bool: ||p_i - p_Ok|| <= D_i + D_m for some obstacle k (the test of eq. 5)."""
-    if len(centers) == 0:
-        return np.zeros(len(positions), bool)
-    dist = np.linalg.norm(positions[:, None, :] - centers[None, :, :], axis=2)
-    return np.any(dist <= robot_radii[:, None] + radii[None, :], axis=1)
+def obstacle_contacts(d_obstacle: np.ndarray, robot_radii: np.ndarray, obstacle_radii: np.ndarray) -> np.ndarray:
+    """(n,) bool: ||p_i - p_Ok|| <= D_i + D_m for some obstacle k (the test of eq. 5).
+
+    d_obstacle (n, k) is ||p_i - p_Ok|| in metres.
+    """
+    if d_obstacle.shape[1] == 0:
+        return np.zeros(len(d_obstacle), bool)
+    return np.any(d_obstacle <= robot_radii[:, None] + obstacle_radii[None, :], axis=1)
 
 
-def robot_contacts(positions: np.ndarray, robot_radii: np.ndarray) -> np.ndarray:
-    """(n,) bool: ||p_i - p_j|| <= D_i + D_j for some other robot j."""
-    dist = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=2)
-    np.fill_diagonal(dist, np.inf)
-    return np.any(dist <= robot_radii[:, None] + robot_radii[None, :], axis=1)
+def robot_contacts(d_neighbour: np.ndarray, robot_radii: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """(n,) bool: ||p_i - p_j|| <= D_i + D_j for some other robot j.
+
+    d_neighbour (n, n-1) is the distance to robot ``others[i, s]``.
+    """
+    return np.any(d_neighbour <= robot_radii[:, None] + robot_radii[others], axis=1)
+
+
+def pairwise_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a), len(b)) Euclidean distances between two sets of 2-D points."""
+    delta = b[None, :, :] - a[:, None, :]
+    return np.hypot(delta[..., 0], delta[..., 1])
+
+
+def other_robots(n: int) -> np.ndarray:
+    """(n, n-1): for each robot, the indices of all the others in order (neighbour slots)."""
+    return np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64).reshape(n, n - 1)
 
 
 def collision_reward(obstacle_hit: np.ndarray, robot_hit: np.ndarray, robot_collision_penalty: bool = True) -> np.ndarray:

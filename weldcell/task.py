@@ -118,6 +118,7 @@ class WeldingTask(base.Task):
         self.state = welding.WeldState.initial(self.n_robots, self.n_arcs)
         self.positions = positions.copy()
         self.velocities = np.zeros_like(positions)
+        self.proximity = self.observer.proximity(self.positions)
         self.path_length_m = np.zeros(self.n_robots)
         self.obstacle_hit = np.zeros(self.n_robots, bool)
         self.robot_hit = np.zeros(self.n_robots, bool)
@@ -141,9 +142,10 @@ class WeldingTask(base.Task):
         lim = 1.0 - self.robot_radii[:, None]
         for _ in range(100):
             p = np.clip(self.robot_starts + self.random.uniform(-jitter, jitter, self.robot_starts.shape), -lim, lim)
+            prox = self.observer.proximity(p)
             if not (
-                rewards.obstacle_contacts(p, self.robot_radii, self.obstacle_centers, self.obstacle_radii).any()
-                or rewards.robot_contacts(p, self.robot_radii).any()
+                rewards.obstacle_contacts(prox.d_obstacle, self.robot_radii, self.obstacle_radii).any()
+                or rewards.robot_contacts(prox.d_neighbour, self.robot_radii, self.observer.others).any()
             ):
                 return p
         raise OptionError(f"start_jitter_m={jitter}: could not place the robots without overlap in 100 tries; use less jitter")
@@ -185,16 +187,18 @@ class WeldingTask(base.Task):
             physics.set_robot_positions(positions[welders], welders)
             physics.set_robot_velocities(g.directions[arcs] * cfg.weld_speed_mps, welders)
         self.events = events
-        self.path_length_m = self.path_length_m + np.linalg.norm(positions - self.positions, axis=1)
+        step = positions - self.positions
+        self.path_length_m = self.path_length_m + np.hypot(step[:, 0], step[:, 1])
         self.positions = positions
         self.velocities = physics.robot_velocities()
+        self.proximity = prox = self.observer.proximity(positions)
 
         # Rewards, eqs. (2)-(5).
-        self.obstacle_hit = rewards.obstacle_contacts(positions, self.robot_radii, self.obstacle_centers, self.obstacle_radii)
-        self.robot_hit = rewards.robot_contacts(positions, self.robot_radii)
+        self.obstacle_hit = rewards.obstacle_contacts(prox.d_obstacle, self.robot_radii, self.obstacle_radii)
+        self.robot_hit = rewards.robot_contacts(prox.d_neighbour, self.robot_radii, self.observer.others)
         is_welding = state.robot_arc != welding.FREE
         r_w = rewards.welding_reward(is_welding)
-        r_d = rewards.distance_reward(positions, is_welding, welding.claimable(state), g.starts)
+        r_d = rewards.distance_reward(prox.d_start, is_welding, welding.claimable(state))
         r_c = rewards.collision_reward(self.obstacle_hit, self.robot_hit, cfg.robot_collision_penalty)
         self.reward_terms = {"weld": r_w, "distance": r_d, "collision": r_c}
         self.rewards = rewards.total_reward(cfg.weights, r_w, r_d, r_c)
@@ -214,7 +218,7 @@ class WeldingTask(base.Task):
     def get_observation(self, physics: WeldPhysics) -> collections.OrderedDict:
         s = self.state
         return collections.OrderedDict(
-            local=self.observer(self.positions, self.velocities, s),
+            local=self.observer(self.positions, self.velocities, s, self.proximity),
             arc_status=s.arc_status.copy(),
             robot_arc=s.robot_arc.copy(),
             obstacle_collision=self.obstacle_hit.copy(),

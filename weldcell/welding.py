@@ -102,9 +102,9 @@ def advance(state: WeldState, geometry: ArcGeometry, dt_s: float, weld_speed_mps
     Returns the (robot, arc) pairs that finished this step: those arcs are
     WELDED and those robots FREE.
     """
-    robots = np.flatnonzero(state.robot_arc != FREE)
-    if robots.size == 0:
+    if state.robot_arc.max() == FREE:
         return []
+    robots = np.flatnonzero(state.robot_arc != FREE)
     arcs = state.robot_arc[robots]
     progress = state.arc_progress[arcs] + weld_speed_mps * dt_s / geometry.lengths[arcs]
     state.arc_progress[arcs] = np.minimum(progress, 1.0)
@@ -122,14 +122,16 @@ def capture(state: WeldState, geometry: ArcGeometry, positions: np.ndarray, capt
     lower arc index), each robot and each arc at most once. Returns the new
     (robot, arc) pairs.
     """
+    delta = geometry.starts[None, :, :] - positions[:, None, :]
+    near = np.hypot(delta[..., 0], delta[..., 1]) <= capture_radius_m
+    near &= (state.robot_arc == FREE)[:, None]
+    near &= (state.arc_status == UNWELDED)[None, :]
+    if not near.any():
+        return []
     robots = np.flatnonzero(state.robot_arc == FREE)
     arcs = np.flatnonzero(state.arc_status == UNWELDED)
-    if robots.size == 0 or arcs.size == 0:
-        return []
-    dist = np.linalg.norm(positions[robots, None, :] - geometry.starts[None, arcs, :], axis=2)
+    dist = np.hypot(delta[robots][:, arcs, 0], delta[robots][:, arcs, 1])
     near_r, near_a = np.nonzero(dist <= capture_radius_m)
-    if near_r.size == 0:
-        return []
     order = np.lexsort((arcs[near_a], robots[near_r], dist[near_r, near_a]))
     taken_r: set[int] = set()
     taken_a: set[int] = set()
