@@ -219,3 +219,12 @@ def test_cli_render_rejects_policy_and_checkpoint_together(tmp_path, capsys):
     assert main(["render", "--policy", "random", "--checkpoint", str(tmp_path / "c.pt"), "--out", str(tmp_path / "x.mp4")]) == 2
     err = capsys.readouterr().err.strip()
     assert "--policy random and --checkpoint" in err and len(err.splitlines()) == 1
+
+
+def test_cli_render_passes_the_checkpoint_to_the_learner(tmp_path, capsys):
+    from weldcell.cli import main
+
+    missing = tmp_path / "missing.pt"
+    assert main(["render", "--checkpoint", str(missing), "--out", str(tmp_path / "x.mp4"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "missing.pt" in err and len(err.strip().splitlines()) == 1

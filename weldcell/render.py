@@ -376,7 +376,8 @@ class SceneRenderer:
             pass
 
 
-def _check_video_path(path: Path, width: int, height: int) -> None:
+def check_video_path(path: Path, width: int, height: int) -> None:
+    """Raise OptionError unless ``path`` can take an H.264 MP4 of ``width`` x ``height``."""
     if path.suffix.lower() != ".mp4":
         raise OptionError(f"--out {path}: the video is written as H.264 MP4; give a path ending in .mp4")
     if not path.parent.is_dir():
@@ -400,7 +401,7 @@ class VideoWriter:
         import imageio.v2 as imageio  # imageio-ffmpeg is only needed for video
 
         self.path = Path(path)
-        _check_video_path(self.path, width, height)
+        check_video_path(self.path, width, height)
         if fps <= 0:
             raise OptionError(f"--fps {fps}: frames per second must be positive")
         self.frames = 0
@@ -536,7 +537,7 @@ def record_rollout(
     if hold_last_s < 0:
         raise OptionError(f"--hold {hold_last_s}: seconds to hold the last frame must be >= 0")
     path = Path(out)
-    _check_video_path(path, width, height)
+    check_video_path(path, width, height)
     physics, task = env.physics, env.task
     renderer = SceneRenderer(physics.model.ptr, width, height)
     try:

@@ -58,9 +58,13 @@ def _policy(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     import weldcell
-    from weldcell.render import backend, check_backend, record_rollout
+    from weldcell.render import backend, check_backend, check_video_path, record_rollout
 
-    check_backend()  # fail before the rollout when no GL library is there
+    # Fail before the rollout: no GL library, or an output the encoder cannot write.
+    check_backend()
+    check_video_path(args.out, args.width, args.height)
+    if not args.fps > 0:
+        raise OptionError(f"--fps {args.fps}: frames per second must be positive")
     policy, label = _policy(args)
     env = weldcell.parallel_env(scene=args.scene)
     total = env.task.config.time_limit_steps if args.max_steps is None else min(args.max_steps, env.task.config.time_limit_steps)
