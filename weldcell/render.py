@@ -66,7 +66,10 @@ def backend() -> str:
     :mod:`weldcell._gl` unless ``mujoco`` was imported before ``weldcell``.
     ``"none"`` when no headless backend library was found.
     """
-    from mujoco.rendering.classic import gl_context
+    try:
+        from mujoco.rendering.classic import gl_context
+    except ImportError:  # older mujoco keeps it at the top level
+        from mujoco import gl_context  # type: ignore[no-redef]
 
     bound = getattr(gl_context, "_MUJOCO_GL", None)
     if bound is not None:
@@ -243,7 +246,7 @@ class SceneRenderer:
 
     @property
     def n_arcs(self) -> int:
-        """Number of arcs the renderer found (``arc_<ID>_start`` sites)."""
+        """Number of arcs the renderer found (``arc_<ID>_start`` / ``_end`` sites)."""
         return len(self._seams)
 
     def world_to_pixel(self, data: mujoco.MjData, xyz: np.ndarray) -> np.ndarray:
