@@ -1,0 +1,76 @@
+"""Generated scenes: deterministic per seed, always valid, arcs clear of obstacles, everything reachable."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from weldcell.errors import OptionError
+from weldcell.generator import GeneratorConfig, generate_scene, parse_random_scene, write_scene
+from weldcell.planning import plan_scene
+from weldcell.planning.geometry import segment_clearance
+from weldcell.scene import load_scene
+
+
+def test_same_seed_same_xml_other_seed_other_layout():
+    a = generate_scene(3, 4, 2, seed=7).to_xml()
+    b = generate_scene(3, 4, 2, seed=7).to_xml()
+    c = generate_scene(3, 4, 2, seed=8).to_xml()
+    assert a == b
+    assert a != c
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(2, 6), extra=st.integers(0, 6), k=st.integers(0, 6))
+def test_generated_scenes_pass_the_checker_and_the_planner(tmp_path_factory, seed, n, extra, k):
+    m = n + extra
+    cfg = GeneratorConfig()
+    path = write_scene(generate_scene(n, m, k, seed), tmp_path_factory.mktemp("gen") / "scene.xml")
+    scene = load_scene(path)  # the same validation as `weldcell scene check`
+    assert (len(scene.robots), len(scene.arcs), len(scene.obstacles)) == (n, m, k)
+    assert [r.name for r in scene.robots] == [f"robot_{i}" for i in range(n)]
+    assert [a.name for a in scene.arcs] == [str(j + 1) for j in range(m)]
+    centers = np.array([o.center for o in scene.obstacles]).reshape(-1, 2)
+    grown = np.array([o.radius_m for o in scene.obstacles]) + cfg.robot_radius_m
+    for arc in scene.arcs:
+        # No seam crosses an obstacle grown by the robot's radius (with the generator's clearance to spare).
+        assert np.all(segment_clearance(arc.start, arc.end, centers, grown) >= cfg.clearance_m - 1e-9)
+        assert np.all(np.abs([*arc.start, *arc.end]) <= 1.0 - cfg.inset_m + 1e-9)
+    starts = np.array([r.start for r in scene.robots])
+    if k:
+        assert np.all(np.linalg.norm(starts[:, None] - centers[None], axis=2) - grown[None] >= cfg.clearance_m - 1e-9)
+    pair = np.linalg.norm(starts[:, None] - starts[None], axis=2) + np.eye(n)
+    assert pair.min() >= cfg.robot_gap_m - 1e-9
+    # Every start is reachable: the planner plans it at its default margin without narrowing any obstacle.
+    plan = plan_scene(scene)
+    assert not plan.notes
+    assert sorted(a for arcs in plan.assignment().values() for a in arcs) == sorted(a.name for a in scene.arcs)
+
+
+def test_written_file_uses_the_naming_convention_and_is_self_contained(tmp_path):
+    path = write_scene(generate_scene(2, 3, 1, seed=0), tmp_path / "cell.xml")
+    xml = path.read_text()
+    assert "<include" not in xml
+    assert '<motor name="robot_0_x"' in xml and 'joint="robot_1_y"' in xml
+    assert 'name="obstacle_0"' in xml and 'type="cylinder"' in xml
+    assert 'name="arc_3_start"' in xml and 'name="arc_3_end"' in xml
+    assert 'name="top"' in xml and 'name="wall_north"' in xml
+
+
+def test_parse_random_scene():
+    assert parse_random_scene("random:3,4,2") == (3, 4, 2)
+    assert parse_random_scene("random:6, 12, 0") == (6, 12, 0)
+    assert parse_random_scene("paper") is None
+    with pytest.raises(OptionError, match="random:N,M,K"):
+        parse_random_scene("random:3,4")
+    with pytest.raises(OptionError, match="at least 2 robots"):
+        parse_random_scene("random:1,4,2")
+    with pytest.raises(OptionError, match="at least as many arcs"):
+        parse_random_scene("random:3,2,0")
+
+
+def test_impossible_layout_is_an_option_error():
+    with pytest.raises(OptionError, match="could not fit"):
+        generate_scene(2, 200, 0, seed=0, config=GeneratorConfig(tries=50, layouts=2))
