@@ -20,7 +20,7 @@ def test_geometry():
 def test_capture_only_within_radius():
     state = WeldState.initial(2, 2)
     positions = np.array([[0.0, 0.0501], [0.5, -0.049]])
-    assert capture(state, GEOMETRY, positions, 0.05) == [(1, 1)]
+    assert capture(state, GEOMETRY.start_distances(positions), 0.05) == [(1, 1)]
     assert state.robot_arc.tolist() == [FREE, 1]
     assert state.arc_status.tolist() == [UNWELDED, IN_PROGRESS]
     assert state.arc_robot.tolist() == [-1, 1]
@@ -29,20 +29,20 @@ def test_capture_only_within_radius():
 def test_closest_robot_wins_and_the_loser_stays_free():
     state = WeldState.initial(2, 2)
     positions = np.array([[0.03, 0.0], [0.0, 0.01]])
-    assert capture(state, GEOMETRY, positions, 0.05) == [(1, 0)]
+    assert capture(state, GEOMETRY.start_distances(positions), 0.05) == [(1, 0)]
     assert state.robot_arc.tolist() == [FREE, 0]
 
 
 def test_arc_being_welded_cannot_be_taken():
     state = WeldState.initial(2, 2)
-    capture(state, GEOMETRY, np.array([[0.0, 0.0], [2.0, 2.0]]), 0.05)
-    assert capture(state, GEOMETRY, np.array([[0.0, 0.1], [0.0, 0.0]]), 0.05) == []
+    capture(state, GEOMETRY.start_distances(np.array([[0.0, 0.0], [2.0, 2.0]])), 0.05)
+    assert capture(state, GEOMETRY.start_distances(np.array([[0.0, 0.1], [0.0, 0.0]])), 0.05) == []
     assert state.robot_arc.tolist() == [0, FREE]
 
 
 def test_weld_progress_at_constant_speed_then_free_at_the_end():
     state = WeldState.initial(1, 2)
-    capture(state, GEOMETRY, np.array([[0.0, 0.0]]), 0.05)
+    capture(state, GEOMETRY.start_distances(np.array([[0.0, 0.0]])), 0.05)
     # 0.1 m/s for 0.1 s is 0.01 m a step: 0.35 m takes 35 steps.
     for step in range(1, 35):
         assert advance(state, GEOMETRY, 0.1, 0.1) == []
@@ -58,12 +58,12 @@ def test_weld_progress_at_constant_speed_then_free_at_the_end():
 def test_welded_arc_is_never_welded_again():
     state = WeldState.initial(1, 2)
     state.arc_status[0] = WELDED
-    assert capture(state, GEOMETRY, np.array([[0.0, 0.0]]), 0.05) == []
+    assert capture(state, GEOMETRY.start_distances(np.array([[0.0, 0.0]])), 0.05) == []
     assert state.robot_arc.tolist() == [FREE]
 
 
 def test_one_robot_takes_one_arc_when_two_starts_are_near():
     geometry = ArcGeometry(np.array([[0.0, 0.0], [0.04, 0.0]]), np.array([[0.0, 0.3], [0.04, 0.3]]))
     state = WeldState.initial(1, 2)
-    assert capture(state, geometry, np.array([[0.03, 0.0]]), 0.05) == [(0, 1)]  # the nearer start
+    assert capture(state, geometry.start_distances(np.array([[0.03, 0.0]])), 0.05) == [(0, 1)]  # the nearer start
     assert state.arc_status.tolist() == [UNWELDED, IN_PROGRESS]

@@ -51,23 +51,28 @@ class Proximity:
     """Relative positions and distances at one instant, computed once per step.
 
     The observation (slots and masks) and the rewards (eqs. 4 and 5) both read
-    these, so each pairwise distance is computed once.
+    these, so each pairwise distance is computed once. Arc starts, arc ends,
+    obstacle centres and the other robots are stacked into one target array,
+    so this is four numpy calls whatever the scene size.
     """
 
-    __slots__ = ("rel_start", "rel_end", "d_start", "rel_obstacle", "d_obstacle", "rel_neighbour", "d_neighbour")
+    __slots__ = ("rel", "dist", "rel_start", "rel_end", "rel_obstacle", "rel_neighbour", "d_start", "d_obstacle", "d_neighbour")
 
-    def __init__(self, positions: np.ndarray, geometry: ArcGeometry, obstacle_centers: np.ndarray, others: np.ndarray) -> None:
+    def __init__(self, positions: np.ndarray, fixed_targets: np.ndarray, others: np.ndarray, m: int, k: int) -> None:
         p = positions[:, None, :]
-        self.rel_start = geometry.starts[None, :, :] - p
+        # (n, 2m + k + n - 1, 2): starts, ends, obstacle centres, then the other robots.
+        self.rel = rel = np.concatenate((np.broadcast_to(fixed_targets, (len(positions),) + fixed_targets.shape), positions[others]), axis=1) - p
+        self.dist = dist = np.hypot(rel[..., 0], rel[..., 1])
+        self.rel_start = rel[:, :m]
         """(n, m, 2) arc starts relative to each robot."""
-        self.rel_end = geometry.ends[None, :, :] - p
-        self.d_start = np.hypot(self.rel_start[..., 0], self.rel_start[..., 1])
+        self.rel_end = rel[:, m : 2 * m]
+        self.rel_obstacle = rel[:, 2 * m : 2 * m + k]
+        self.rel_neighbour = rel[:, 2 * m + k :]
+        self.d_start = dist[:, :m]
         """(n, m) distance d(i, j, t) of eq. (4)."""
-        self.rel_obstacle = obstacle_centers[None, :, :] - p
-        self.d_obstacle = np.hypot(self.rel_obstacle[..., 0], self.rel_obstacle[..., 1])
+        self.d_obstacle = dist[:, 2 * m : 2 * m + k]
         """(n, k) ||p_i - p_Ok|| of eq. (5)."""
-        self.rel_neighbour = positions[others] - p
-        self.d_neighbour = np.hypot(self.rel_neighbour[..., 0], self.rel_neighbour[..., 1])
+        self.d_neighbour = dist[:, 2 * m + k :]
         """(n, n-1) distance to every other robot, in neighbour-slot order."""
 
 
@@ -89,21 +94,24 @@ class LocalObserver:
         self.sensing_radius_m = float(sensing_radius_m)
         n = len(self.robot_radii)
         self.n, self.m, self.k = n, len(geometry.starts), len(self.obstacle_radii)
-        # others[i] = indices of every robot but i, in index order (the neighbour slots).
         self.others = other_robots(n)
+        """others[i] = indices of every robot but i, in index order (the neighbour slots)."""
         self.size = observation_size(self.n, self.m, self.k)
         self.layout = observation_layout(self.n, self.m, self.k)
+        self._fixed_targets = np.concatenate([geometry.starts, geometry.ends, self.obstacle_centers])
         self._robot_index = np.arange(n)[:, None]
-        # Blocks written in place each step, then concatenated into one float32 row per robot.
-        self._self = np.zeros((n, SELF_SIZE))
-        self._arcs = np.zeros((n, self.m, ARC_SIZE))
-        self._neighbours = np.zeros((n, n - 1, NEIGHBOUR_SIZE))
-        self._neighbours[..., 5] = self.robot_radii[self.others]
-        self._obstacles = np.zeros((n, self.k, OBSTACLE_SIZE))
-        self._obstacles[..., 3] = self.obstacle_radii[None, :]
+        # One float32 buffer, written in place through views shaped like the slots.
+        self._obs = np.zeros((n, self.size), np.float32)
+        L = self.layout
+        self._self = self._obs[:, L["self"]]
+        self._arcs = self._obs[:, L["arcs"]].reshape(n, self.m, ARC_SIZE)
+        self._neighbours = self._obs[:, L["neighbours"]].reshape(n, n - 1, NEIGHBOUR_SIZE)
+        self._obstacles = self._obs[:, L["obstacles"]].reshape(n, self.k, OBSTACLE_SIZE)
+        self._neighbour_radii = self.robot_radii[self.others]
+        self._obstacle_reach = self.sensing_radius_m + self.obstacle_radii
 
     def proximity(self, positions: np.ndarray) -> Proximity:
-        return Proximity(positions, self.geometry, self.obstacle_centers, self.others)
+        return Proximity(positions, self._fixed_targets, self.others, self.m, self.k)
 
     def __call__(self, positions: np.ndarray, velocities: np.ndarray, state: WeldState, prox: Proximity | None = None) -> np.ndarray:
         prox = prox if prox is not None else self.proximity(positions)
@@ -121,24 +129,23 @@ class LocalObserver:
         arcs[..., 4] = state.arc_status == WELDED
         in_progress = state.arc_status == IN_PROGRESS
         mine = in_progress & (state.arc_robot == self._robot_index)
-        arcs[..., 5] = in_progress & ~mine
+        arcs[..., 5] = in_progress ^ mine
         arcs[..., 6] = mine
-        blocks = [me, arcs.reshape(self.n, -1)]
 
         # Neighbours in fixed slots, masked beyond the sensing radius (visible flag 0, zeros).
         if self.n > 1:
             nb = self._neighbours
-            visible = prox.d_neighbour <= self.sensing_radius_m
-            nb[..., 0] = visible
+            nb[..., 0] = 1.0
             nb[..., 1:3] = prox.rel_neighbour
             nb[..., 3:5] = velocities[self.others] - velocities[:, None, :]
-            blocks.append((nb * visible[..., None]).reshape(self.n, -1))
+            nb[..., 5] = self._neighbour_radii
+            nb[prox.d_neighbour > self.sensing_radius_m] = 0.0
 
         # Obstacles in fixed slots, masked when their surface is beyond the sensing radius.
         if self.k:
             ob = self._obstacles
-            visible = prox.d_obstacle - self.obstacle_radii <= self.sensing_radius_m
-            ob[..., 0] = visible
+            ob[..., 0] = 1.0
             ob[..., 1:3] = prox.rel_obstacle
-            blocks.append((ob * visible[..., None]).reshape(self.n, -1))
-        return np.concatenate(blocks, axis=1, dtype=np.float32)
+            ob[..., 3] = self.obstacle_radii
+            ob[prox.d_obstacle > self._obstacle_reach] = 0.0
+        return self._obs.copy()

@@ -45,7 +45,7 @@ def distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndar
     """
     if not claimable.any():
         return np.zeros(len(welding))
-    nearest = d_start[:, claimable].min(axis=1)
+    nearest = np.minimum.reduce(d_start[:, claimable], axis=1)
     return np.where(welding, 0.0, -nearest)
 
 
@@ -56,7 +56,7 @@ def obstacle_contacts(d_obstacle: np.ndarray, robot_radii: np.ndarray, obstacle_
     """
     if d_obstacle.shape[1] == 0:
         return np.zeros(len(d_obstacle), bool)
-    return np.any(d_obstacle <= robot_radii[:, None] + obstacle_radii[None, :], axis=1)
+    return np.logical_or.reduce(d_obstacle <= robot_radii[:, None] + obstacle_radii[None, :], axis=1)
 
 
 def robot_contacts(d_neighbour: np.ndarray, robot_radii: np.ndarray, others: np.ndarray) -> np.ndarray:
@@ -64,7 +64,9 @@ def robot_contacts(d_neighbour: np.ndarray, robot_radii: np.ndarray, others: np.
 
     d_neighbour (n, n-1) is the distance to robot ``others[i, s]``.
     """
-    return np.any(d_neighbour <= robot_radii[:, None] + robot_radii[others], axis=1)
+    if d_neighbour.shape[1] == 0:
+        return np.zeros(len(d_neighbour), bool)
+    return np.logical_or.reduce(d_neighbour <= robot_radii[:, None] + robot_radii[others], axis=1)
 
 
 def pairwise_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -177,7 +177,7 @@ class WeldingTask(base.Task):
             positions[finished] = g.ends[[a for _, _, a in events]]
             physics.set_robot_positions(positions[finished], finished)
             physics.set_robot_velocities(np.zeros((len(finished), 2)), finished)
-        captured = welding.capture(state, g, positions, cfg.capture_radius_m)
+        captured = welding.capture(state, g.start_distances(positions), cfg.capture_radius_m)
         events += [("capture", r, a) for r, a in captured]
         welders = np.flatnonzero(state.robot_arc != welding.FREE)
         if welders.size:

@@ -52,6 +52,11 @@ class ArcGeometry:
     def from_arcs(cls, arcs) -> ArcGeometry:
         return cls(np.array([a.start for a in arcs], float), np.array([a.end for a in arcs], float))
 
+    def start_distances(self, positions: np.ndarray) -> np.ndarray:
+        """(n, m) distance from each position to each arc's start."""
+        delta = self.starts[None, :, :] - positions[:, None, :]
+        return np.hypot(delta[..., 0], delta[..., 1])
+
     def point(self, arc: np.ndarray, progress: np.ndarray) -> np.ndarray:
         """Points at ``progress`` (0..1) along arcs ``arc`` -> (len(arc), 2)."""
         return self.starts[arc] + progress[:, None] * (self.ends[arc] - self.starts[arc])
@@ -115,33 +120,28 @@ def advance(state: WeldState, geometry: ArcGeometry, dt_s: float, weld_speed_mps
     return finished
 
 
-def capture(state: WeldState, geometry: ArcGeometry, positions: np.ndarray, capture_radius_m: float) -> list[tuple[int, int]]:
+def capture(state: WeldState, d_start: np.ndarray, capture_radius_m: float) -> list[tuple[int, int]]:
     """Free robots within ``capture_radius_m`` of an UNWELDED arc's start begin welding it.
 
-    Closest (robot, arc) pairs are matched first (ties: lower robot, then
-    lower arc index), each robot and each arc at most once. Returns the new
-    (robot, arc) pairs.
+    ``d_start`` (n, m) is each robot's distance to each arc's start
+    (:meth:`ArcGeometry.start_distances`). Closest (robot, arc) pairs are
+    matched first (ties: lower robot, then lower arc index), each robot and
+    each arc at most once. Returns the new (robot, arc) pairs.
     """
-    delta = geometry.starts[None, :, :] - positions[:, None, :]
-    near = np.hypot(delta[..., 0], delta[..., 1]) <= capture_radius_m
+    if np.minimum.reduce(d_start, axis=None) > capture_radius_m:
+        return []  # the common case: nobody is near any start
+    near = d_start <= capture_radius_m
     near &= (state.robot_arc == FREE)[:, None]
     near &= (state.arc_status == UNWELDED)[None, :]
-    if not near.any():
+    near_r, near_a = np.nonzero(near)
+    if near_r.size == 0:
         return []
-    robots = np.flatnonzero(state.robot_arc == FREE)
-    arcs = np.flatnonzero(state.arc_status == UNWELDED)
-    dist = np.hypot(delta[robots][:, arcs, 0], delta[robots][:, arcs, 1])
-    near_r, near_a = np.nonzero(dist <= capture_radius_m)
-    order = np.lexsort((arcs[near_a], robots[near_r], dist[near_r, near_a]))
-    taken_r: set[int] = set()
-    taken_a: set[int] = set()
-    captured = []
+    order = np.lexsort((near_a, near_r, d_start[near_r, near_a]))
+    captured: list[tuple[int, int]] = []
     for k in order:
-        r, a = int(robots[near_r[k]]), int(arcs[near_a[k]])
-        if r in taken_r or a in taken_a:
-            continue
-        taken_r.add(r)
-        taken_a.add(a)
+        r, a = int(near_r[k]), int(near_a[k])
+        if state.robot_arc[r] != FREE or state.arc_status[a] != UNWELDED:
+            continue  # taken by a closer pair this step
         captured.append((r, a))
         state.robot_arc[r] = a
         state.arc_status[a] = IN_PROGRESS
