@@ -134,3 +134,20 @@ def test_sensing_radius_masks_far_neighbours_and_obstacles():
     # Arc slots: arc 1 relative to the robot, all unwelded.
     arcs = row[layout["arcs"]].reshape(4, 7)
     np.testing.assert_allclose(arcs[0], [-0.1, -1.0, -0.1, -0.65, 0, 0, 0], atol=1e-6)
+
+
+def test_random_layout_each_episode_is_seeded_and_physical():
+    env = weldcell.parallel_env("random:3,4,2")
+    layouts = []
+    for seed in (5, 5, 6):
+        env.reset(seed=seed)
+        starts = np.array([r.start for r in env.scene.robots])
+        np.testing.assert_allclose(env.physics.robot_positions(), starts)  # the model moved with the layout
+        centers = np.array([o.center for o in env.scene.obstacles])
+        geom = env.physics.model.ptr.geom_pos
+        ids = [env.physics.model.name2id(o.name, "geom") for o in env.scene.obstacles]
+        np.testing.assert_allclose(geom[ids, :2], centers)
+        layouts.append(starts)
+    np.testing.assert_array_equal(layouts[0], layouts[1])
+    assert not np.allclose(layouts[0], layouts[2])
+    assert env.observation_space("robot_0").shape == (54,)

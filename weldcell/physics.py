@@ -67,6 +67,22 @@ class WeldPhysics(dm_mujoco.Physics):
         self._qpos = self._raw_data.qpos
         self._qvel = self._raw_data.qvel
 
+    def adopt_layout(self, scene: Scene) -> None:
+        """Move everything to another layout with the same structure (same n, m, k, same element order).
+
+        Used for per-episode random layouts: positions and sizes are copied into
+        this model in place, so the compiled model, the data and any renderer
+        stay valid.
+        """
+        other = scene.compile()
+        m = self.model.ptr
+        if (other.nbody, other.ngeom, other.nsite, other.njnt, other.nu) != (m.nbody, m.ngeom, m.nsite, m.njnt, m.nu):
+            raise ValueError(f"{scene.label}: layout has a different structure than the model; cannot adopt it in place")
+        for name in ("body_pos", "body_quat", "geom_pos", "geom_quat", "geom_size", "geom_rbound", "geom_aabb",
+                     "site_pos", "site_quat", "site_size"):
+            getattr(m, name)[:] = getattr(other, name)
+        self.bind_scene(scene, self.velocity_limit_mps)
+
     # --- named quantities --------------------------------------------------
 
     @property

@@ -91,10 +91,24 @@ class TaskConfig:
 class WeldingTask(base.Task):
     """Multi-robot arc welding: the state machine, rewards and local observations."""
 
-    def __init__(self, scene: Scene, config: TaskConfig | None = None, random=None) -> None:
+    def __init__(
+        self, scene: Scene, config: TaskConfig | None = None, random=None, random_layout: tuple[int, int, int] | None = None
+    ) -> None:
         super().__init__(random=random)
-        self.scene = scene
         self.config = config or TaskConfig()
+        self.random_layout = random_layout
+        """(n, m, k) when every episode draws a fresh generated layout (``scene="random:N,M,K"``)."""
+        self._adopt_scene(scene)
+        # Every observation entry is a position in [-1, 1] m, a difference of two (<= 2 m), a speed or a
+        # difference of speeds, a 0/1 flag or a radius (< 1 m), so this bound holds (adapters' Box spaces).
+        speed = max(self.config.velocity_limit_mps, self.config.weld_speed_mps)
+        self.observation_bound = float(2.0 * max(1.0, speed) + 1.0)
+        self._zero = np.zeros(self.n_robots)
+        self._reset_episode_stats(self.robot_starts)
+
+    def _adopt_scene(self, scene: Scene) -> None:
+        """Read the layout the task needs from a scene (at start, and per episode for random layouts)."""
+        self.scene = scene
         self.n_robots, self.n_arcs = len(scene.robots), len(scene.arcs)
         self.geometry = welding.ArcGeometry.from_arcs(scene.arcs)
         self.robot_radii = np.array([r.radius_m for r in scene.robots])
@@ -104,13 +118,6 @@ class WeldingTask(base.Task):
         self.observer = LocalObserver(
             self.geometry, self.robot_radii, self.obstacle_centers, self.obstacle_radii, self.config.sensing_radius_m
         )
-        self.state = welding.WeldState.initial(self.n_robots, self.n_arcs)
-        # Every observation entry is a position in [-1, 1] m, a difference of two (<= 2 m), a speed or a
-        # difference of speeds, a 0/1 flag or a radius, so this bound holds (adapters' Box spaces).
-        speed = max(self.config.velocity_limit_mps, self.config.weld_speed_mps)
-        self.observation_bound = float(2.0 * max(1.0, speed) + max(1.0, *self.robot_radii, *self.obstacle_radii, 0.0))
-        self._zero = np.zeros(self.n_robots)
-        self._reset_episode_stats(self.robot_starts)
 
     # --- episode ------------------------------------------------------------
 
@@ -128,6 +135,12 @@ class WeldingTask(base.Task):
         """(kind, robot, arc) with kind 'capture' or 'weld', for this step."""
 
     def initialize_episode(self, physics: WeldPhysics) -> None:
+        if self.random_layout is not None:
+            from weldcell.generator import random_scene
+
+            scene = random_scene(*self.random_layout, seed=int(self.random.randint(2**31 - 1)))
+            physics.adopt_layout(scene)
+            self._adopt_scene(scene)
         positions = self._jittered_starts()
         physics.set_robot_positions(positions)
         physics.set_robot_velocities(np.zeros_like(positions))
@@ -239,8 +252,14 @@ class WeldingTask(base.Task):
 
 
 def make_task(scene: str | Path | Scene = "paper", seed=None, **task_options) -> tuple[WeldPhysics, WeldingTask]:
-    scene = load_scene(scene)
+    from weldcell.generator import parse_random_scene, random_scene
+
     config = TaskConfig.from_options(**task_options)
+    random_layout = parse_random_scene(scene) if isinstance(scene, str) else None
+    if random_layout is not None:
+        # A fresh layout every episode; this first one fixes the model's structure (n, m, k).
+        scene = random_scene(*random_layout, seed=np.random.default_rng(seed).integers(2**31 - 1))
+    scene = load_scene(scene)
     physics = WeldPhysics.from_scene(scene, config.velocity_limit_mps)
     substeps = config.control_timestep_s / physics.timestep()
     if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
@@ -248,7 +267,7 @@ def make_task(scene: str | Path | Scene = "paper", seed=None, **task_options) ->
             f"control_timestep_s={config.control_timestep_s} is not a whole multiple of the scene's physics "
             f"timestep {physics.timestep()} s ({scene.label} <option timestep>); pick a multiple"
         )
-    return physics, WeldingTask(scene, config, random=seed)
+    return physics, WeldingTask(scene, config, random=seed, random_layout=random_layout)
 
 
 class WeldEnvironment(control.Environment):
@@ -262,8 +281,10 @@ def load(scene: str | Path | Scene = "paper", seed=None, **task_options) -> Weld
     """A dm_control ``control.Environment`` for a scene, like ``dm_control.suite.load``.
 
     ``scene`` is a bundled name (``"paper"``, ``"paper_b"``), a path to an MJCF
-    file, or a :class:`Scene`. ``seed`` seeds the start jitter. Keyword options
-    are the fields of :class:`TaskConfig`.
+    file, a :class:`Scene`, or ``"random:N,M,K"`` for a freshly generated layout
+    of N robots, M arcs and K obstacles every episode. ``seed`` seeds the start
+    jitter and the random layouts. Keyword options are the fields of
+    :class:`TaskConfig`.
     """
     physics, task = make_task(scene, seed, **task_options)
     cfg = task.config

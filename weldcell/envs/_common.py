@@ -19,11 +19,15 @@ class CellAdapter:
         self.environment = load(scene, **task_options)
         self.physics = self.environment.physics
         self.task = self.environment.task
-        self.scene = self.task.scene
         self.n_robots = self.task.n_robots
         self.obs_size = self.task.observer.size
         self._renderer = None
         self._trails: list[list[np.ndarray]] = [[] for _ in range(self.n_robots)]
+
+    @property
+    def scene(self):
+        """The current layout (it changes every episode with ``scene="random:N,M,K"``)."""
+        return self.task.scene
 
     def _seed(self, seed: int | None) -> None:
         if seed is not None:
