@@ -254,15 +254,20 @@ def inflated_obstacles(scene: Scene, robot_radius_m: float, margin_m: float) -> 
     return centers, radii
 
 
-def _roadmap(
-    scene: Scene, robot_radius_m: float, starts: np.ndarray, arcs: list[int], margin_m: float, notes: list[str]
-) -> _Roadmap:
-    arc_starts = np.array([scene.arcs[k].start for k in arcs], float).reshape(-1, 2)
-    arc_ends = np.array([scene.arcs[k].end for k in arcs], float).reshape(-1, 2)
-    points = np.concatenate([starts, arc_starts, arc_ends])
+def planning_disks(
+    scene: Scene, robot_radius_m: float, margin_m: float, points: np.ndarray, labels: list[str] | None = None,
+    notes: list[str] | None = None,
+) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+    """(centres, radii, box) the roadmap plans around, for a robot that must visit ``points``.
+
+    Obstacles are grown by the robot's radius plus ``margin_m``; where a point
+    to visit lies inside that margin, the obstacle keeps half the point's
+    clearance instead (and a note says so). A point in contact is a SceneError.
+    The box bounds the robot's centre: the walls less radius and margin.
+    """
+    points = np.asarray(points, float).reshape(-1, 2)
+    labels = labels or [f"point ({p[0]:+.3f}, {p[1]:+.3f})" for p in points]
     centers, radii = inflated_obstacles(scene, robot_radius_m, margin_m)
-    labels = [f"start of {r.name}" for r in scene.robots]
-    labels += [f"arc_{scene.arcs[k].name}_start" for k in arcs] + [f"arc_{scene.arcs[k].name}_end" for k in arcs]
     for i, o in enumerate(scene.obstacles):
         dist = np.linalg.norm(points - centers[i], axis=1)
         j = int(np.argmin(dist)) if len(dist) else -1
@@ -276,14 +281,27 @@ def _roadmap(
             )
         # A point the robot must visit lies inside the margin: keep the margin only up to that point.
         radii[i] = contact + 0.5 * (float(dist[j]) - contact)
-        notes.append(
-            f"{labels[j]} lies {dist[j] - contact:.3f} m from {o.name}, inside the margin: "
-            f"that obstacle is kept {radii[i] - contact:.3f} m clear instead"
-        )
+        if notes is not None:
+            notes.append(
+                f"{labels[j]} lies {dist[j] - contact:.3f} m from {o.name}, inside the margin: "
+                f"that obstacle is kept {radii[i] - contact:.3f} m clear instead"
+            )
     half = WORKSPACE_HALF_M - robot_radius_m - margin_m
     lo = min(-half, float(points.min()) if len(points) else -half)
     hi = max(half, float(points.max()) if len(points) else half)
-    return _Roadmap(TangentGraph(points, centers, radii, (lo, hi)), len(starts), len(arcs))
+    return centers, radii, (lo, hi)
+
+
+def _roadmap(
+    scene: Scene, robot_radius_m: float, starts: np.ndarray, arcs: list[int], margin_m: float, notes: list[str]
+) -> _Roadmap:
+    arc_starts = np.array([scene.arcs[k].start for k in arcs], float).reshape(-1, 2)
+    arc_ends = np.array([scene.arcs[k].end for k in arcs], float).reshape(-1, 2)
+    points = np.concatenate([starts, arc_starts, arc_ends])
+    labels = [f"start of {r.name}" for r in scene.robots]
+    labels += [f"arc_{scene.arcs[k].name}_start" for k in arcs] + [f"arc_{scene.arcs[k].name}_end" for k in arcs]
+    centers, radii, box = planning_disks(scene, robot_radius_m, margin_m, points, labels, notes)
+    return _Roadmap(TangentGraph(points, centers, radii, box), len(starts), len(arcs))
 
 
 def plan_scene(

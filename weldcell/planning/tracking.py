@@ -20,9 +20,18 @@ plan did not give it to, the policy replans from the current state: free
 robots from where they are, welding robots from the end of their seam at the
 time they finish it, only the arcs still unwelded.
 
-Robots do not plan around each other. A free robot yields (brakes) when it
-would come closer than ``yield_distance_m`` to a robot of higher priority
-(lower index, or any welding or parked robot) within ``yield_horizon_s``.
+Robots do not plan around each other; two rules keep them apart:
+
+- **Parked robots** (free, nothing left to weld) stand still; a robot whose
+  path passes within ``parked_clearance_m`` of one gets a detour, the
+  shortest path around the obstacles and the parked robots (grown by both
+  radii plus the planner's margin).
+- **Yielding.** A free robot predicts its own position along its path and
+  every higher-priority robot's (welding robots along their seam at weld
+  speed; robots with a lower index along their path at their speed) over its
+  stopping time plus ``yield_horizon_s``; if they would come closer than
+  ``yield_distance_m`` (plus both radii) while closing in, it brakes.
+  Priority is strict, so no two robots wait for each other.
 """
 
 from __future__ import annotations
@@ -33,8 +42,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from weldcell import welding
-from weldcell.planning.geometry import Path
-from weldcell.planning.plan import Leg, Plan, PlanConfig, plan_scene
+from weldcell.errors import WeldcellError
+from weldcell.planning.geometry import Path, TangentGraph
+from weldcell.planning.plan import Leg, Plan, PlanConfig, plan_scene, planning_disks
 from weldcell.planning.timing import MotionLimits, SpeedProfile
 
 
@@ -50,10 +60,16 @@ class TrackingConfig:
     """Spacing of the points the path is sampled at, metres."""
     replan: bool = True
     """Replan when an arc is captured by another robot than planned."""
-    yield_distance_m: float = 0.06
-    """A free robot brakes when its predicted distance to a higher-priority robot falls below this, metres."""
-    yield_horizon_s: float = 0.6
-    """How far ahead (seconds) robot-robot distances are predicted for yielding."""
+    yield_distance_m: float = 0.04
+    """A free robot brakes when its predicted gap to a higher-priority robot falls below this, metres."""
+    yield_horizon_s: float = 0.5
+    """Prediction horizon for yielding beyond the robot's own stopping time, seconds."""
+    yield_lookahead_mps: float = 0.3
+    """A stopped robot predicts its path at least at this speed, so it waits until the way is clear, m/s."""
+    parked_clearance_m: float = 0.04
+    """A path passing closer than this (plus both radii) to a parked robot gets a detour, metres."""
+    stopped_mps: float = 0.03
+    """Below this speed a braking robot counts as stopped and takes its new path, m/s."""
 
 
 class _LegTracker:
@@ -73,6 +89,7 @@ class _LegTracker:
         self.accel = limits.u_max_mps2
         self.goal = np.asarray(path.end, float)
         self.index = 0
+        self.s = 0.0
         # Profile arc length and sampled arc length differ a little on arcs (chords): rescale.
         self.scale = self.profile.length_m / self.cum[-1] if self.cum[-1] > 0 else 1.0
 
@@ -92,7 +109,8 @@ class _LegTracker:
         closest = a + t[:, None] * d
         k = int(np.argmin(np.linalg.norm(closest - p, axis=1)))
         self.index = lo + k
-        return float(self.cum[lo + k] + t[k]), closest[k]
+        self.s = float(self.cum[lo + k] + t[k])
+        return self.s, closest[k]
 
     def at(self, s: float) -> tuple[np.ndarray, np.ndarray]:
         """(point, unit tangent) at arc length ``s``."""
@@ -101,6 +119,14 @@ class _LegTracker:
         s = min(max(s, 0.0), self.length_m)
         k = int(min(np.searchsorted(self.cum, s, side="right") - 1, len(self.seg_len) - 1))
         return self.points[k] + (s - self.cum[k]) * self.dirs[k], self.dirs[k]
+
+    def ahead(self, s0: float, distances: np.ndarray) -> np.ndarray:
+        """(k, 2) points at arc lengths ``s0 + distances`` (clamped to the path's end)."""
+        if len(self.seg_len) == 0:
+            return np.repeat(self.goal[None, :], len(distances), axis=0)
+        s = np.clip(s0 + distances, 0.0, self.length_m)
+        k = np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, len(self.seg_len) - 1)
+        return self.points[k] + (s - self.cum[k])[:, None] * self.dirs[k]
 
     def reference_velocity(self, p: np.ndarray, v: np.ndarray, dt: float, lateral_gain: float) -> np.ndarray:
         s, closest = self.project(p)
@@ -151,6 +177,10 @@ class PlannerPolicy:
         self.trackers: list[_LegTracker | None] = [None] * n
         self.owner: dict[int, int] = {}  # arc index -> robot the plan gives it to
         self.hold = self.task.positions.copy()
+        self._last_parked: list[int] = []
+        self._fresh = True
+        self.braking: list[_LegTracker | None] = [None] * n  # old path to brake along after a replan
+        self._stopping: set[int] = set()
 
     # --- planning -----------------------------------------------------------
 
@@ -159,12 +189,19 @@ class PlannerPolicy:
         n = t.n_robots
         starts = t.positions.copy()
         ready = np.zeros(n)
+        old = list(self.trackers)
+        heads = [q[0].arc_index if q else -1 for q in self.queue]
         for i in range(n):
             arc = int(state.robot_arc[i])
             if arc != welding.FREE:
                 starts[i] = t.geometry.ends[arc]
                 remaining = (1.0 - state.arc_progress[arc]) * t.geometry.lengths[arc]
                 ready[i] = remaining / t.config.weld_speed_mps
+            elif old[i] is not None:
+                # A moving robot cannot turn on the spot: plan from where it stops, braking along its path.
+                speed = float(np.linalg.norm(t.velocities[i]))
+                stop = old[i].s + speed**2 / (2.0 * self.limits.u_max_mps2)
+                starts[i] = old[i].at(min(stop, old[i].length_m))[0]
         todo = np.flatnonzero(state.arc_status == welding.UNWELDED).tolist()
         plan = plan_scene(self.scene, starts, self.config, arcs=todo, ready_s=ready)
         if self.plan is not None:
@@ -180,6 +217,12 @@ class PlannerPolicy:
             self.current[i] = int(state.robot_arc[i])
             self.trackers[i] = None if self.current[i] != welding.FREE else self._tracker(self.queue[i])
             self.hold[i] = starts[i]
+            if self.current[i] == welding.FREE and old[i] is not None:
+                if self.queue[i] and self.queue[i][0].arc_index == heads[i]:
+                    self.trackers[i] = old[i]  # same target: carry on along the same path
+                elif float(np.linalg.norm(t.velocities[i])) > self.tracking.stopped_mps:
+                    self.braking[i] = old[i]
+        self._fresh = True
 
     def _tracker(self, legs: list[Leg]) -> _LegTracker | None:
         return _LegTracker(legs[0].path, self.limits, self.tracking.sample_step_m) if legs else None
@@ -208,6 +251,7 @@ class PlannerPolicy:
                     self.queue[i] = [leg for leg in self.queue[i] if leg.arc_index != arc]
                     self.current[i] = arc
                 self.trackers[i] = None
+                self.braking[i] = None
             elif self.current[i] != welding.FREE or self.trackers[i] is None:
                 # Just finished a seam (or nothing to track yet): head for the next planned arc.
                 if self.current[i] != welding.FREE:
@@ -216,32 +260,133 @@ class PlannerPolicy:
                 self.queue[i] = [leg for leg in self.queue[i] if state.arc_status[leg.arc_index] == welding.UNWELDED]
                 self.trackers[i] = self._tracker(self.queue[i])
 
-    def _yield(self, i: int, p: np.ndarray, v_ref: np.ndarray) -> bool:
-        """True when robot i should brake to let a higher-priority robot pass."""
+    def _parked(self) -> list[int]:
+        """Robots standing still for good: free, with nothing left to weld."""
+        state = self.task.state
+        return [j for j in range(self.task.n_robots) if state.robot_arc[j] == welding.FREE and self.trackers[j] is None]
+
+    def _path_to(self, i: int, goal: np.ndarray, parked: list[int]) -> Path | None:
+        """Shortest path for robot i from where it is to ``goal``, around the obstacles and the parked robots."""
+        t = self.task
+        p = t.positions[i].copy()
+        try:
+            centers, radii, box = planning_disks(self.scene, t.robot_radii[i], self.config.margin_m, np.array([p, goal]))
+        except WeldcellError:
+            return None
+        others = [j for j in parked if j != i]
+        if others:
+            where = t.positions[others]
+            contact = t.robot_radii[i] + t.robot_radii[others]
+            grown = contact + self.config.margin_m
+            # Like obstacles: never grow a parked robot over the points this robot must pass.
+            room = np.minimum(np.linalg.norm(where - p, axis=1), np.linalg.norm(where - goal, axis=1))
+            grown = np.where(room < grown, contact + 0.5 * np.maximum(room - contact, 0.0), grown)
+            centers, radii = np.concatenate([centers, where]), np.concatenate([radii, grown])
+        return TangentGraph(np.array([p, goal]), centers, radii, box).path(0, 1)
+
+    def _avoid_parked(self, parked: list[int]) -> None:
+        """Give every robot whose remaining path runs into a parked robot a detour around it."""
+        t = self.task
+        for i in range(t.n_robots):
+            tracker = self.trackers[i]
+            if tracker is None or not parked or self.braking[i] is not None:
+                continue
+            rest = tracker.points[tracker.index :]
+            clear = self.tracking.parked_clearance_m
+            near = [j for j in parked if np.linalg.norm(rest - t.positions[j], axis=1).min() < t.robot_radii[i] + t.robot_radii[j] + clear]
+            if not near:
+                continue
+            path = self._path_to(i, tracker.goal, parked)
+            if path is not None:
+                self.trackers[i] = _LegTracker(path, self.limits, self.tracking.sample_step_m)
+
+    def _predict(self, j: int, times: np.ndarray, min_speed: float = 0.0) -> np.ndarray:
+        """(k, 2) where robot j will be at ``times`` (s) from now, by its own rule of motion."""
+        t = self.task
+        state = t.state
+        arc = int(state.robot_arc[j])
+        if arc != welding.FREE:
+            remaining = (1.0 - state.arc_progress[arc]) * t.geometry.lengths[arc]
+            s = np.minimum(t.config.weld_speed_mps * times, remaining)
+            return t.positions[j] + s[:, None] * t.geometry.directions[arc]
+        tracker = self.trackers[j]
+        if tracker is None:
+            return np.repeat(t.positions[j][None, :], len(times), axis=0)
+        speed = max(float(np.linalg.norm(t.velocities[j])), min_speed)
+        if j in self._stopping or self.braking[j] is not None:
+            # It brakes this step (it yields, or turns after a replan): it covers v^2 / 2a at most.
+            a = self.limits.u_max_mps2
+            return tracker.ahead(tracker.s, np.minimum(speed * times - 0.5 * a * times**2, speed**2 / (2 * a)))
+        # Otherwise at its present speed, slowing where its speed profile does (e.g. before its goal).
+        dist = np.zeros(len(times))
+        for k in range(1, len(times)):
+            v = min(speed, max(tracker.profile.speed_at((tracker.s + dist[k - 1]) * tracker.scale), min_speed))
+            dist[k] = dist[k - 1] + v * (times[k] - times[k - 1])
+        where = tracker.ahead(tracker.s, dist)
+        # Passing within the capture radius of an unclaimed start (its goal's, or another's on the
+        # way), the simulator makes it weld that arc: it jumps to the start and rides the seam.
+        open_arcs = np.flatnonzero(state.arc_status == welding.UNWELDED)
+        if open_arcs.size:
+            d = np.linalg.norm(where[:, None, :] - t.geometry.starts[open_arcs][None, :, :], axis=2)
+            hit = d.min(axis=1) <= t.config.capture_radius_m
+            if hit.any():
+                k0 = int(np.argmax(hit))
+                arc = int(open_arcs[int(np.argmin(d[k0]))])
+                ride = np.minimum(t.config.weld_speed_mps * (times[k0:] - times[k0]), t.geometry.lengths[arc])
+                where[k0:] = t.geometry.starts[arc] + ride[:, None] * t.geometry.directions[arc]
+        return where
+
+    def _yield(self, i: int) -> np.ndarray | None:
+        """None to go on; else the velocity (m/s) robot i should take instead: stop, or step aside."""
         t, tr = self.task, self.tracking
         state = t.state
-        times = np.linspace(0.0, tr.yield_horizon_s, 7)
-        mine = p[None, :] + times[:, None] * v_ref[None, :]
+        p, v = t.positions[i], t.velocities[i]
+        speed = float(np.linalg.norm(v))
+        horizon = speed / self.limits.u_max_mps2 + tr.yield_horizon_s
+        times = np.arange(0.0, horizon + 1e-9, 0.05)
+        # Where we go: along the path (shifted to where we are), or straight on while the
+        # velocity has not turned yet (after a replan); either may conflict.
+        along = self._predict(i, times, tr.yield_lookahead_mps)
+        along = along + (p - along[0])
+        straight = p + times[:, None] * v
+        stay = np.repeat(p[None, :], len(times), axis=0)
         for j in range(t.n_robots):
             if j == i:
                 continue
-            busy = state.robot_arc[j] != welding.FREE or self.trackers[j] is None
-            if not (busy or j < i):
+            moving = state.robot_arc[j] != welding.FREE or (self.trackers[j] is not None and j < i)
+            if not moving:
                 continue
-            theirs = t.positions[j][None, :] + times[:, None] * t.velocities[j][None, :]
-            gap = np.linalg.norm(mine - theirs, axis=1)
-            now = gap[0]
-            # Only brake if we are closing in, so two robots never wait for each other forever.
-            if gap.min() < tr.yield_distance_m + t.robot_radii[i] + t.robot_radii[j] and gap.min() < now - 1e-6:
-                return True
-        return False
+            theirs = self._predict(j, times)
+            near = tr.yield_distance_m + t.robot_radii[i] + t.robot_radii[j]
+            for mine in (along, straight):
+                gap = np.linalg.norm(mine - theirs, axis=1)
+                # Only while closing in, so a robot already beside another can move off.
+                if gap.min() < near and gap.min() < gap[0] - 1e-6:
+                    break
+            else:
+                continue
+            gap_still = np.linalg.norm(stay - theirs, axis=1)
+            if gap_still.min() < near and gap_still.min() < gap_still[0] - 1e-6:
+                # It comes at us even if we stop (a welder cannot stop): step aside, away from it.
+                away = p - theirs[int(np.argmin(gap_still))]
+                norm = float(np.linalg.norm(away))
+                if norm > 1e-9:
+                    return away / norm * tr.yield_lookahead_mps
+            return np.zeros(2)
+        return None
 
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         t = self.task
         if self.plan is None or (self.tracking.replan and self._deviated()):
             self._replan()
+        before = [tr for tr in self.trackers]
         self._advance_queues()
+        parked = self._parked()
+        if parked != self._last_parked or any(a is not b for a, b in zip(before, self.trackers)) or self._fresh:
+            self._avoid_parked(parked)
+            self._last_parked, self._fresh = parked, False
         actions = {}
+        self._stopping: set[int] = set()  # robots that brake this step (decided in priority order)
         for i, agent in enumerate(self.agents):
             if agent not in observations:
                 continue
@@ -249,13 +394,25 @@ class PlannerPolicy:
             if t.state.robot_arc[i] != welding.FREE:
                 actions[agent] = np.zeros(2, np.float32)
                 continue
+            if self.braking[i] is not None and float(np.linalg.norm(v)) <= self.tracking.stopped_mps:
+                # Stopped after a replan: take the new leg from exactly here.
+                self.braking[i] = None
+                if self.trackers[i] is not None:
+                    path = self._path_to(i, self.trackers[i].goal, self._parked())
+                    if path is not None:
+                        self.trackers[i] = _LegTracker(path, self.limits, self.tracking.sample_step_m)
             tracker = self.trackers[i]
-            if tracker is None:
+            if self.braking[i] is not None:
+                _, closest = self.braking[i].project(p)
+                v_ref = self.tracking.lateral_gain * (closest - p)  # brake hard, staying on the old path
+            elif tracker is None:
                 v_ref = self.tracking.lateral_gain * (self.hold[i] - p)  # parked: stay put
             else:
                 v_ref = tracker.reference_velocity(p, v, self.dt, self.tracking.lateral_gain)
-                if self._yield(i, p, v_ref):
-                    v_ref = np.zeros(2)
+                instead = self._yield(i)
+                if instead is not None:
+                    v_ref = instead
+                    self._stopping.add(i)
             u = np.clip((v_ref - v) / self.dt, -1.0, 1.0)
             actions[agent] = u.astype(np.float32)
         return actions
