@@ -336,8 +336,11 @@ class PlannerPolicy:
                 where[k0:] = t.geometry.starts[arc] + ride[:, None] * t.geometry.directions[arc]
         return where
 
-    def _yield(self, i: int) -> np.ndarray | None:
-        """None to go on; else the velocity (m/s) robot i should take instead: stop, or step aside."""
+    def _yield(self, i: int, welders_only: bool = False) -> np.ndarray | None:
+        """None to go on; else the velocity (m/s) robot i should take instead: stop, or step aside.
+
+        A parked robot (``welders_only``) only watches the welders, which cannot stop for it.
+        """
         t, tr = self.task, self.tracking
         state = t.state
         p, v = t.positions[i], t.velocities[i]
@@ -353,7 +356,7 @@ class PlannerPolicy:
         for j in range(t.n_robots):
             if j == i:
                 continue
-            moving = state.robot_arc[j] != welding.FREE or (self.trackers[j] is not None and j < i)
+            moving = state.robot_arc[j] != welding.FREE or (self.trackers[j] is not None and j < i and not welders_only)
             if not moving:
                 continue
             theirs = self._predict(j, times)
@@ -409,10 +412,14 @@ class PlannerPolicy:
                 v_ref = self.tracking.lateral_gain * (self.hold[i] - p)  # parked: stay put
             else:
                 v_ref = tracker.reference_velocity(p, v, self.dt, self.tracking.lateral_gain)
-                instead = self._yield(i)
-                if instead is not None:
-                    v_ref = instead
-                    self._stopping.add(i)
+            parked_here = tracker is None and self.braking[i] is None
+            instead = self._yield(i, welders_only=parked_here)
+            # Braking or parked robots stop anyway; they only act on a step aside.
+            if instead is not None and (tracker is not None and self.braking[i] is None or np.any(instead)):
+                v_ref = instead
+                self._stopping.add(i)
+                if parked_here:
+                    self.hold[i] = p + instead * self.dt
             u = np.clip((v_ref - v) / self.dt, -1.0, 1.0)
             actions[agent] = u.astype(np.float32)
         return actions
