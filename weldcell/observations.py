@@ -59,20 +59,23 @@ class Proximity:
     __slots__ = ("rel", "dist", "rel_start", "rel_end", "rel_obstacle", "rel_neighbour", "d_start", "d_obstacle", "d_neighbour")
 
     def __init__(self, positions: np.ndarray, fixed_targets: np.ndarray, others: np.ndarray, m: int, k: int) -> None:
+        n, f = len(positions), len(fixed_targets)
         p = positions[:, None, :]
         # (n, 2m + k + n - 1, 2): starts, ends, obstacle centres, then the other robots.
-        self.rel = rel = np.concatenate((np.broadcast_to(fixed_targets, (len(positions),) + fixed_targets.shape), positions[others]), axis=1) - p
+        self.rel = rel = np.empty((n, f + others.shape[1], 2))
+        np.subtract(fixed_targets, p, out=rel[:, :f])
+        np.subtract(positions[others], p, out=rel[:, f:])
         self.dist = dist = np.hypot(rel[..., 0], rel[..., 1])
         self.rel_start = rel[:, :m]
         """(n, m, 2) arc starts relative to each robot."""
         self.rel_end = rel[:, m : 2 * m]
-        self.rel_obstacle = rel[:, 2 * m : 2 * m + k]
-        self.rel_neighbour = rel[:, 2 * m + k :]
+        self.rel_obstacle = rel[:, 2 * m : f]
+        self.rel_neighbour = rel[:, f:]
         self.d_start = dist[:, :m]
         """(n, m) distance d(i, j, t) of eq. (4)."""
-        self.d_obstacle = dist[:, 2 * m : 2 * m + k]
+        self.d_obstacle = dist[:, 2 * m : f]
         """(n, k) ||p_i - p_Ok|| of eq. (5)."""
-        self.d_neighbour = dist[:, 2 * m + k :]
+        self.d_neighbour = dist[:, f:]
         """(n, n-1) distance to every other robot, in neighbour-slot order."""
 
 

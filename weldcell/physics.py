@@ -61,6 +61,8 @@ class WeldPhysics(dm_mujoco.Physics):
         self._act = np.array(act, np.int64)
         # Slide joints are zero at the body's position in the file.
         self._origin = np.array([r.start for r in scene.robots], float).reshape(-1)
+        # Per-robot (x, y) rows of the same, for setting a subset of robots.
+        self._qadr2, self._dadr2, self._origin2 = self._qadr.reshape(-1, 2), self._dadr.reshape(-1, 2), self._origin.reshape(-1, 2)
         self._u = np.zeros(len(act))
         self._raw_model = m
         self._raw_data = self.data.ptr
@@ -97,16 +99,18 @@ class WeldPhysics(dm_mujoco.Physics):
         """(n, 2) robot velocities in m/s."""
         return self._qvel[self._dadr].reshape(-1, 2)
 
-    def set_robot_positions(self, positions: np.ndarray, robots: np.ndarray | None = None) -> None:
-        """Place robots (all, or those in ``robots``) at (len, 2) positions."""
-        idx = np.arange(self.n_robots) if robots is None else np.asarray(robots)
-        cols = np.stack([2 * idx, 2 * idx + 1], axis=1).reshape(-1)
-        self._qpos[self._qadr[cols]] = np.asarray(positions, float).reshape(-1) - self._origin[cols]
+    def set_robot_positions(self, positions: np.ndarray, robots=None) -> None:
+        """Place robots (all, or those indexed by ``robots``) at (len, 2) positions."""
+        if robots is None:
+            self._qpos[self._qadr] = np.asarray(positions, float).reshape(-1) - self._origin
+        else:
+            self._qpos[self._qadr2[robots]] = np.asarray(positions, float) - self._origin2[robots]
 
-    def set_robot_velocities(self, velocities: np.ndarray, robots: np.ndarray | None = None) -> None:
-        idx = np.arange(self.n_robots) if robots is None else np.asarray(robots)
-        cols = np.stack([2 * idx, 2 * idx + 1], axis=1).reshape(-1)
-        self._qvel[self._dadr[cols]] = np.asarray(velocities, float).reshape(-1)
+    def set_robot_velocities(self, velocities: np.ndarray, robots=None) -> None:
+        if robots is None:
+            self._qvel[self._dadr] = np.asarray(velocities, float).reshape(-1)
+        else:
+            self._qvel[self._dadr2[robots]] = velocities
 
     def set_robot_forces(self, forces: np.ndarray) -> None:
         """Desired forces (n, 2) or (2n,), already within [-1, 1]; applied by :meth:`step`."""

@@ -98,7 +98,7 @@ class WeldState:
 
     @property
     def all_welded(self) -> bool:
-        return bool(np.all(self.arc_status == WELDED))
+        return bool((self.arc_status == WELDED).all())
 
 
 def advance(state: WeldState, geometry: ArcGeometry, dt_s: float, weld_speed_mps: float) -> list[tuple[int, int]]:
