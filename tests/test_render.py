@@ -228,3 +228,15 @@ def test_cli_render_passes_the_checkpoint_to_the_learner(tmp_path, capsys):
     assert main(["render", "--checkpoint", str(missing), "--out", str(tmp_path / "x.mp4"), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "missing.pt" in err and len(err.strip().splitlines()) == 1
+
+
+@needs_gl
+def test_adapters_render_through_scene_renderer():
+    env = weldcell.parallel_env("paper", render_mode="rgb_array")
+    try:
+        env.reset(seed=0)
+        env.step({a: np.ones(2, np.float32) for a in env.possible_agents})
+        frame = env.render()
+        assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8 and frame.std() > 20
+    finally:
+        env.close()
