@@ -317,10 +317,12 @@ class PlannerPolicy:
             # It brakes this step (it yields, or turns after a replan): it covers v^2 / 2a at most.
             a = self.limits.u_max_mps2
             return tracker.ahead(tracker.s, np.minimum(speed * times - 0.5 * a * times**2, speed**2 / (2 * a)))
-        # Otherwise at its present speed, slowing where its speed profile does (e.g. before its goal).
+        # Otherwise it speeds up and slows down as its speed profile says (from the speed it has now).
+        a = self.limits.u_max_mps2
         dist = np.zeros(len(times))
         for k in range(1, len(times)):
-            v = min(speed, max(tracker.profile.speed_at((tracker.s + dist[k - 1]) * tracker.scale), min_speed))
+            planned = tracker.profile.speed_at((tracker.s + dist[k - 1]) * tracker.scale)
+            v = max(min(speed + a * times[k - 1], planned), min_speed)
             dist[k] = dist[k - 1] + v * (times[k] - times[k - 1])
         where = tracker.ahead(tracker.s, dist)
         # Passing within the capture radius of an unclaimed start (its goal's, or another's on the
@@ -370,8 +372,16 @@ class PlannerPolicy:
                 continue
             gap_still = np.linalg.norm(stay - theirs, axis=1)
             if gap_still.min() < near and gap_still.min() < gap_still[0] - 1e-6:
-                # It comes at us even if we stop (a welder cannot stop): step aside, away from it.
-                away = p - theirs[int(np.argmin(gap_still))]
+                # It comes at us even if we stop (a welder cannot stop): step aside, square to its
+                # motion at the closest approach, on the side we are already on.
+                k = int(np.argmin(gap_still))
+                heading = theirs[min(k + 1, len(times) - 1)] - theirs[max(k - 1, 0)]
+                offset = p - theirs[k]
+                if float(np.linalg.norm(heading)) > 1e-9:
+                    side = np.array([-heading[1], heading[0]])
+                    away = side if float(side @ offset) >= 0 else -side
+                else:
+                    away = offset
                 norm = float(np.linalg.norm(away))
                 if norm > 1e-9:
                     return away / norm * tr.yield_lookahead_mps
