@@ -29,13 +29,15 @@ _SUBCOMMANDS = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The full parser, or (``only``) just one subcommand's, so that e.g. ``weldcell scene check``
+    does not pay for importing torch."""
     parser = argparse.ArgumentParser(
         prog="weldcell",
         description="Multi-robot arc welding in MuJoCo: train, evaluate, render, plot, benchmark.",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in _SUBCOMMANDS:
+    for name in _SUBCOMMANDS if only is None else (only,):
         try:
             module = importlib.import_module(f"weldcell.cli.{name}")
         except ModuleNotFoundError as exc:
@@ -59,7 +61,9 @@ _default_showwarning = warnings.showwarning
 
 def main(argv: list[str] | None = None) -> int:
     warnings.showwarning = _show_warning
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(command if command in _SUBCOMMANDS else None)
     args = parser.parse_args(argv)
     try:
         result = args.func(args)
