@@ -41,16 +41,6 @@ class CellAdapter:
         for trail, p in zip(self._trails, self.task.positions):
             trail.append(p.copy())
 
-    def robot_info(self, i: int) -> dict:
-        t = self.task
-        return {
-            "arc": int(t.state.robot_arc[i]),
-            "arcs_welded": t.state.arcs_welded,
-            "obstacle_collision": bool(t.obstacle_hit[i]),
-            "robot_collision": bool(t.robot_hit[i]),
-            "path_length_m": float(t.path_length_m[i]),
-        }
-
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
             return None

@@ -41,14 +41,28 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
         """Every robot's local observation, concatenated in agent order."""
         return self._local.reshape(-1).copy()
 
+    def robot_infos(self) -> dict[str, dict]:
+        """Per agent: its arc (-1 free), arcs welded, obstacle/robot contact now, path length so far."""
+        t = self.task
+        welded = t.state.arcs_welded
+        return {
+            agent: {"arc": arc, "arcs_welded": welded, "obstacle_collision": hit_o, "robot_collision": hit_r, "path_length_m": path}
+            for agent, arc, hit_o, hit_r, path in zip(
+                self.possible_agents,
+                t.state.robot_arc.tolist(),
+                t.obstacle_hit.tolist(),
+                t.robot_hit.tolist(),
+                t.path_length_m.tolist(),
+            )
+        }
+
     def reset(self, seed: int | None = None, options: dict | None = None):
         self._seed(seed)
         timestep = self.environment.reset()
         self.agents = self.possible_agents[:]
         self._local = timestep.observation["local"]
         self._record_trails(reset=True)
-        observations = {a: self._local[i] for i, a in enumerate(self.agents)}
-        return observations, {a: self.robot_info(i) for i, a in enumerate(self.agents)}
+        return dict(zip(self.agents, self._local)), self.robot_infos()
 
     def step(self, actions: dict[str, np.ndarray]):
         if not self.agents:
@@ -58,10 +72,10 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
             i = self._index.get(agent)
             if i is None:
                 raise ActionError(f"action for unknown agent {agent!r}; the agents are {', '.join(self.possible_agents)}")
-            a = np.asarray(action, dtype=np.float64)
-            if a.shape != (2,):
-                raise ActionError(f"action for {agent} has shape {a.shape}; expected (2,) = (ux, uy) in [-1, 1]")
-            forces[i] = a
+            shape = action.shape if isinstance(action, np.ndarray) else np.shape(action)
+            if shape != (2,):
+                raise ActionError(f"action for {agent} has shape {shape}; expected (2,) = (ux, uy) in [-1, 1]")
+            forces[i] = action
         if len(actions) != self.n_robots:
             missing = [a for a in self.agents if a not in actions]
             raise ActionError(f"no action for {', '.join(missing)}; give every live agent a (2,) force")
@@ -69,15 +83,14 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
         self._local = timestep.observation["local"]
         self._record_trails()
         agents = self.agents
-        rewards = timestep.reward
         ended = timestep.last()
         terminated = ended and timestep.discount == 0.0
         truncated = ended and not terminated
-        observations = {a: self._local[i] for i, a in enumerate(agents)}
-        reward = {a: float(rewards[i]) for i, a in enumerate(agents)}
-        terminations = {a: terminated for a in agents}
-        truncations = {a: truncated for a in agents}
-        infos = {a: self.robot_info(i) for i, a in enumerate(agents)}
+        observations = dict(zip(agents, self._local))
+        reward = dict(zip(agents, timestep.reward.tolist()))
+        terminations = dict.fromkeys(agents, terminated)
+        truncations = dict.fromkeys(agents, truncated)
+        infos = self.robot_infos()
         if ended:
             self.agents = []
         return observations, reward, terminations, truncations, infos
