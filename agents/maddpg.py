@@ -2,8 +2,13 @@
 
 Per robot i: an actor μ_i(o_i), a centralised critic Q_i(x, a_1..a_N) and a
 target copy of each. One call of :meth:`MADDPG.update` is lines 10-17 of
-Algorithm 1: for every agent a critic step on the TD target and an actor step
-on the sampled policy gradient, then a soft update of all target networks.
+Algorithm 1 for every robot: a critic step on the TD target, an actor step on
+the sampled policy gradient, then a soft update of all target networks.
+
+The robots' networks are evaluated side by side (``agents.networks``): each
+loss below is a vector with one entry per robot, and robot i's parameters get
+the gradient of entry i only, exactly as in N separate updates. Adam works
+elementwise, so one optimiser over the stacked parameters equals N optimisers.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ from torch import nn
 
 from agents.buffer import Batch
 from agents.config import TrainConfig
-from agents.networks import Actor, Critic
+from agents.networks import Actors, Critics
 from weldcell.errors import OptionError
 
 
@@ -50,6 +55,19 @@ def td_target(rewards: torch.Tensor, next_q: torch.Tensor, terminated: torch.Ten
     return rewards + gamma * (1.0 - terminated) * next_q
 
 
+def clip_grad_norm_per_agent_(params: Sequence[nn.Parameter], max_norm: float) -> torch.Tensor:
+    """Clip each robot's network (row i of every parameter) to global L2 norm ``max_norm``.
+
+    The same rule as ``torch.nn.utils.clip_grad_norm_`` applied to each robot's
+    network on its own; returns the (N,) norms before clipping.
+    """
+    norms = torch.sqrt(sum(p.grad.pow(2).flatten(1).sum(1) for p in params))
+    scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
+    for p in params:
+        p.grad.mul_(scale.view(-1, *([1] * (p.dim() - 1))))
+    return norms
+
+
 class MADDPG:
     """Actors, critics, their targets and optimisers for ``n_agents`` robots."""
 
@@ -57,13 +75,16 @@ class MADDPG:
         self.n_agents, self.obs_dim, self.act_dim = n_agents, obs_dim, act_dim
         self.config = config
         self.device = torch.device(device)
-        joint_obs, joint_act = n_agents * obs_dim, n_agents * act_dim
-        self.actors = nn.ModuleList(Actor(obs_dim, act_dim, config.actor_hidden) for _ in range(n_agents)).to(self.device)
-        self.critics = nn.ModuleList(Critic(joint_obs, joint_act, config.critic_hidden) for _ in range(n_agents)).to(self.device)
+        n = n_agents
+        self.actors = Actors(n, obs_dim, act_dim, config.actor_hidden).to(self.device)
+        self.critics = Critics(n, n * obs_dim, n * act_dim, config.critic_hidden).to(self.device)
         self.target_actors = copy.deepcopy(self.actors).requires_grad_(False)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
-        self.actor_optims = [torch.optim.Adam(a.parameters(), lr=config.actor_lr) for a in self.actors]
-        self.critic_optims = [torch.optim.Adam(c.parameters(), lr=config.critic_lr) for c in self.critics]
+        self.actor_optim = torch.optim.Adam(self.actors.parameters(), lr=config.actor_lr)
+        self.critic_optim = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr)
+        self._index = torch.arange(n, device=self.device)
+        # own_slot[i, :, k] is True when k == i: in critic i's input, robot i's action slot.
+        self._own_slot = torch.eye(n, dtype=torch.bool, device=self.device).view(n, 1, n, 1)
         self.updates = 0
         """Number of completed calls of :meth:`update`."""
 
@@ -72,66 +93,74 @@ class MADDPG:
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic actions μ_i(o_i) for observations (N, obs_dim) -> (N, act_dim)."""
         o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        return torch.stack([actor(o[i]) for i, actor in enumerate(self.actors)]).cpu().numpy()
+        return self.actors(o.unsqueeze(1)).squeeze(1).cpu().numpy()
 
     # --- learning (Algorithm 1, lines 10-17) ---
     def update(self, batches: Batch | Sequence[Batch]) -> dict[str, float]:
-        """One MADDPG update: a critic and an actor step per agent, then the soft target update.
+        """One MADDPG update for every robot, then the soft target update.
 
-        ``batches`` is one minibatch shared by all agents, or one per agent (line 11).
+        ``batches`` is one minibatch shared by all robots, or one per robot (line 11).
         """
-        per_agent = not isinstance(batches, Batch)
-        shared_next_actions = None if per_agent else self.target_actions(batches)
-        critic_losses, actor_losses = [], []
-        for i in range(self.n_agents):  # line 10
-            batch = batches[i] if per_agent else batches
-            next_actions = self.target_actions(batch) if per_agent else shared_next_actions
-            critic_losses.append(self.critic_step(i, batch, next_actions))  # lines 12-13
-            actor_losses.append(self.actor_step(i, batch))  # lines 14-15
-        for i in range(self.n_agents):  # line 17
-            soft_update(self.target_actors[i], self.actors[i], self.config.tau)
-            soft_update(self.target_critics[i], self.critics[i], self.config.tau)
+        batch = self._stack(batches)
+        critic_loss = self.critic_losses(batch)  # lines 12-13
+        self._step(self.critic_optim, self.critics, critic_loss)
+        actor_loss = self.actor_losses(batch)  # lines 14-15
+        self._step(self.actor_optim, self.actors, actor_loss)
+        soft_update(self.target_actors, self.actors, self.config.tau)  # line 17
+        soft_update(self.target_critics, self.critics, self.config.tau)
         self.updates += 1
-        return {"critic_loss": float(np.mean(critic_losses)), "actor_loss": float(np.mean(actor_losses))}
+        return {"critic_loss": critic_loss.mean().item(), "actor_loss": actor_loss.mean().item()}
 
-    @torch.no_grad()
-    def target_actions(self, batch: Batch) -> torch.Tensor:
-        """a'_k = μ'_k(o'_k) for every agent k: (S, N*act_dim) (line 12)."""
-        return torch.cat([mu(batch.next_obs[:, k]) for k, mu in enumerate(self.target_actors)], dim=-1)
-
-    def critic_step(self, i: int, batch: Batch, next_actions: torch.Tensor) -> float:
-        """Minimise L(θ_i) = mean (y - Q_i(x, a))² (line 13) with y from line 12."""
+    def critic_losses(self, b: Batch) -> torch.Tensor:
+        """L(θ_i) = mean_j (y^j - Q_i(x^j, a^j))² for every robot i -> (N,) (lines 12-13)."""
         with torch.no_grad():
-            next_q = self.target_critics[i](batch.next_obs.flatten(1), next_actions)
-            y = td_target(self.config.reward_scale * batch.rewards[:, i], next_q, batch.terminated, self.config.gamma)
-        q = self.critics[i](batch.obs.flatten(1), batch.actions.flatten(1))
-        loss = (y - q).pow(2).mean()
-        self._step(self.critic_optims[i], self.critics[i], loss)
-        return loss.item()
+            next_q = self.target_critics(b.next_obs.flatten(2), self.target_actions(b.next_obs))
+            rewards = self.config.reward_scale * self._own(b.rewards)
+            y = td_target(rewards, next_q, b.terminated.expand(self.n_agents, -1), self.config.gamma)
+        q = self.critics(b.obs.flatten(2), b.actions.flatten(2))
+        return (y - q).pow(2).mean(dim=1)
 
-    def actor_step(self, i: int, batch: Batch) -> float:
-        """Ascend ∇θ_i J ≈ mean ∇θ_i μ_i(o_i) ∇a_i Q_i(x, a)|a_i=μ_i(o_i) (lines 14-15).
+    def actor_losses(self, b: Batch) -> torch.Tensor:
+        """-mean_j Q_i(x^j, a_1^j..μ_i(o_i^j)..a_N^j) for every robot i -> (N,) (lines 14-15).
 
         Only a_i is replaced by μ_i(o_i); the other robots' actions come from D,
-        so the loss reaches no actor but agent i's.
+        so robot i's loss reaches no actor but its own.
         """
-        pre = self.actors[i].pre_activation(batch.obs[:, i])
-        actions = batch.actions.clone()
-        actions[:, i] = torch.tanh(pre)
-        loss = -self.critics[i](batch.obs.flatten(1), actions.flatten(1)).mean()
+        pre = self.actors.pre_activation(self._own(b.obs))  # (N, S, act_dim)
+        actions = torch.where(self._own_slot, torch.tanh(pre).unsqueeze(2), b.actions)  # (N, S, N, act_dim)
+        loss = -self.critics(b.obs.flatten(2), actions.flatten(2)).mean(dim=1)
         if self.config.actor_action_l2 > 0.0:
-            loss = loss + self.config.actor_action_l2 * pre.pow(2).mean()
-        self._step(self.actor_optims[i], self.actors[i], loss)
-        return loss.item()
+            loss = loss + self.config.actor_action_l2 * pre.pow(2).mean(dim=(1, 2))
+        return loss
 
-    def _step(self, optim: torch.optim.Optimizer, net: nn.Module, loss: torch.Tensor) -> None:
+    @torch.no_grad()
+    def target_actions(self, next_obs: torch.Tensor) -> torch.Tensor:
+        """a'_k = μ'_k(o'_k) for every robot k: next_obs (M, S, N, obs_dim) -> (M, S, N*act_dim) (line 12)."""
+        m, s, n, d = next_obs.shape
+        per_robot = next_obs.permute(2, 0, 1, 3).reshape(n, m * s, d)  # robot k's observations in row k
+        actions = self.target_actors(per_robot).reshape(n, m, s, self.act_dim)
+        return actions.permute(1, 2, 0, 3).flatten(2)
+
+    def _own(self, t: torch.Tensor) -> torch.Tensor:
+        """Robot i's entry of robot i's minibatch: (M, S, N, ...) -> (N, S, ...)."""
+        return t.expand(self.n_agents, *t.shape[1:])[self._index, :, self._index]
+
+    def _stack(self, batches: Batch | Sequence[Batch]) -> Batch:
+        # A leading minibatch dimension M: 1 for a shared minibatch, N for one per robot.
+        if isinstance(batches, Batch):
+            return Batch(*(getattr(batches, f).unsqueeze(0) for f in Batch.__dataclass_fields__))
+        if len(batches) != self.n_agents:
+            raise ValueError(f"got {len(batches)} minibatches for {self.n_agents} robots")
+        return Batch(*(torch.stack([getattr(b, f) for b in batches]) for f in Batch.__dataclass_fields__))
+
+    def _step(self, optim: torch.optim.Optimizer, net: nn.Module, losses: torch.Tensor) -> None:
         optim.zero_grad(set_to_none=True)
-        # Gradients only for this network's parameters: the actor loss must not
-        # touch the critic, and skipping the critic's weight gradients is faster.
+        # Summing the per-robot losses gives each robot the gradient of its own
+        # loss. inputs= keeps the actor loss out of the critics' gradients.
         params = list(net.parameters())
-        loss.backward(inputs=params)
+        losses.sum().backward(inputs=params)
         if self.config.grad_clip_norm > 0.0:
-            nn.utils.clip_grad_norm_(params, self.config.grad_clip_norm)
+            clip_grad_norm_per_agent_(params, self.config.grad_clip_norm)
         optim.step()
 
     # --- persistence ---
@@ -142,21 +171,17 @@ class MADDPG:
             "critics": self.critics.state_dict(),
             "target_actors": self.target_actors.state_dict(),
             "target_critics": self.target_critics.state_dict(),
-            "actor_optims": [o.state_dict() for o in self.actor_optims],
-            "critic_optims": [o.state_dict() for o in self.critic_optims],
+            "actor_optim": self.actor_optim.state_dict(),
+            "critic_optim": self.critic_optim.state_dict(),
             "updates": self.updates,
         }
 
-    def load_state_dict(self, state: dict, actors_only: bool = False) -> None:
-        """Inverse of :meth:`state_dict`; ``actors_only`` restores just what acting needs."""
+    def load_state_dict(self, state: dict) -> None:
+        """Inverse of :meth:`state_dict`."""
         self.actors.load_state_dict(state["actors"])
-        if actors_only:
-            return
         self.critics.load_state_dict(state["critics"])
         self.target_actors.load_state_dict(state["target_actors"])
         self.target_critics.load_state_dict(state["target_critics"])
-        for optim, s in zip(self.actor_optims, state["actor_optims"]):
-            optim.load_state_dict(s)
-        for optim, s in zip(self.critic_optims, state["critic_optims"]):
-            optim.load_state_dict(s)
+        self.actor_optim.load_state_dict(state["actor_optim"])
+        self.critic_optim.load_state_dict(state["critic_optim"])
         self.updates = int(state["updates"])

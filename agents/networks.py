@@ -1,50 +1,79 @@
-"""Actor and centralised critic networks (paper section 3).
+"""Actor and centralised critic networks (paper section 3), one per robot, stored side by side.
 
 The paper ends both networks in a softmax, which cannot produce continuous
 forces: the actor ends in tanh (actions in [-1, 1], the motors' ctrlrange) and
 the critic in one linear unit (a Q-value). SPEC §5 records this change.
+
+The N robots' networks are independent (no shared weights) but are kept as
+stacked tensors with a leading robot dimension, so one batched matrix product
+(``torch.baddbmm``) evaluates all N at once: the same numbers as N separate
+``nn.Linear`` stacks, with a third of the calls. Row i is robot i's network.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
 from torch import nn
 
 
-def mlp(in_dim: int, hidden: Sequence[int], out_dim: int) -> nn.Sequential:
-    """Linear layers of widths ``hidden`` with ReLU between them, then a linear output."""
+class AgentLinear(nn.Module):
+    """N independent linear layers: x (N, B, in) -> (N, B, out); initialised like ``nn.Linear``."""
+
+    def __init__(self, n_agents: int, in_dim: int, out_dim: int) -> None:
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_dim)  # nn.Linear's default: U(-1/sqrt(in), 1/sqrt(in))
+        self.weight = nn.Parameter(torch.empty(n_agents, in_dim, out_dim).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(n_agents, 1, out_dim).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+def agent_mlp(n_agents: int, in_dim: int, hidden: Sequence[int], out_dim: int) -> nn.Sequential:
+    """N MLPs side by side: widths ``hidden`` with ReLU between, then a linear output."""
     layers: list[nn.Module] = []
     width = in_dim
     for size in hidden:
-        layers += [nn.Linear(width, size), nn.ReLU()]
+        layers += [AgentLinear(n_agents, width, size), nn.ReLU()]
         width = size
-    layers.append(nn.Linear(width, out_dim))
+    layers.append(AgentLinear(n_agents, width, out_dim))
     return nn.Sequential(*layers)
 
 
-class Actor(nn.Module):
-    """μ_i(o_i): one robot's observation (B, obs_dim) -> its force (B, act_dim) in [-1, 1]."""
+class Actors(nn.Module):
+    """μ_1..μ_N: own observations (N, B, obs_dim) -> forces (N, B, act_dim) in [-1, 1].
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 128)) -> None:
+    Robot i's actor sees only its own observation o_i (decentralised execution).
+    """
+
+    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 128)) -> None:
         super().__init__()
-        self.net = mlp(obs_dim, hidden, act_dim)
+        self.net = agent_mlp(n_agents, obs_dim, hidden, act_dim)
 
     def pre_activation(self, obs: torch.Tensor) -> torch.Tensor:
-        """The output before tanh (used by the optional saturation penalty)."""
+        """The outputs before tanh (for the optional saturation penalty)."""
         return self.net(obs)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.net(obs))
 
 
-class Critic(nn.Module):
-    """Q_i(x, a_1..a_N): all observations (B, N*obs_dim) and all actions (B, N*act_dim) -> (B,)."""
+class Critics(nn.Module):
+    """Q_1..Q_N over all observations x and all actions a (centralised training).
 
-    def __init__(self, joint_obs_dim: int, joint_act_dim: int, hidden: Sequence[int] = (256, 128, 64)) -> None:
+    ``joint_obs`` (M, B, N*obs_dim) and ``joint_act`` (M, B, N*act_dim) with M = N
+    (row i goes to Q_i) or M = 1 (every critic gets the same input) -> (N, B).
+    """
+
+    def __init__(self, n_agents: int, joint_obs_dim: int, joint_act_dim: int, hidden: Sequence[int] = (256, 128, 64)) -> None:
         super().__init__()
-        self.net = mlp(joint_obs_dim + joint_act_dim, hidden, 1)
+        self.n_agents = n_agents
+        self.net = agent_mlp(n_agents, joint_obs_dim + joint_act_dim, hidden, 1)
 
     def forward(self, joint_obs: torch.Tensor, joint_act: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([joint_obs, joint_act], dim=-1)).squeeze(-1)
+        m = max(joint_obs.shape[0], joint_act.shape[0])
+        xa = torch.cat([joint_obs.expand(m, -1, -1), joint_act.expand(m, -1, -1)], dim=-1)
+        return self.net(xa.expand(self.n_agents, -1, -1)).squeeze(-1)

@@ -14,22 +14,21 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
 from agents.checkpoint import load_checkpoint
 from agents.config import TrainConfig
 from agents.maddpg import resolve_device
-from agents.networks import Actor
+from agents.networks import Actors
 from weldcell.errors import CheckpointError
 
 
 class MADDPGPolicy:
-    """μ_i(o_i) for every robot, deterministic; robots are matched by order in the scene."""
+    """μ_i(o_i) for every robot, deterministic; robots are matched by their order in the scene."""
 
     name = "maddpg"
 
-    def __init__(self, actors: Sequence[nn.Module], agent_names: Sequence[str], obs_dim: int, device: torch.device | str = "cpu", source: str = "") -> None:
-        self.actors = list(actors)
+    def __init__(self, actors: Actors, agent_names: Sequence[str], obs_dim: int, device: torch.device | str = "cpu", source: str = "") -> None:
+        self.actors = actors
         self.agent_names = list(agent_names)
         self.obs_dim = int(obs_dim)
         self.device = torch.device(device)
@@ -40,9 +39,9 @@ class MADDPGPolicy:
     def reset(self, env: Any) -> None:
         """Check that ``env`` has as many robots, with the same observation size, as the policy."""
         agents = list(env.possible_agents)
-        if len(agents) != len(self.actors):
+        if len(agents) != len(self.agent_names):
             raise CheckpointError(
-                f"{self.source or 'policy'}: trained for {len(self.actors)} robots, the scene has {len(agents)}; "
+                f"{self.source or 'policy'}: trained for {len(self.agent_names)} robots, the scene has {len(agents)}; "
                 "evaluate it on a scene with the same number of robots"
             )
         for name in agents:
@@ -50,32 +49,33 @@ class MADDPGPolicy:
             if dim != self.obs_dim:
                 raise CheckpointError(
                     f"{self.source or 'policy'}: trained on observations of size {self.obs_dim}, robot {name} "
-                    f"here has {dim} (another number of arcs or sensing slots); use a scene like the training one"
+                    f"here has {dim} (another number of arcs, robots or obstacles); use a scene like the training one"
                 )
         self._order = agents
 
     @torch.no_grad()
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        actions = {}
-        for name, actor in zip(self._order, self.actors):
-            if name not in observations:  # a PettingZoo env lists only live agents
-                continue
-            obs = torch.as_tensor(np.asarray(observations[name], np.float32), device=self.device)
-            actions[name] = actor(obs).cpu().numpy().astype(np.float32)
-        return actions
+        # Robots missing from ``observations`` (not live) get zeros in, and no action out.
+        obs = np.zeros((len(self._order), self.obs_dim), np.float32)
+        for i, name in enumerate(self._order):
+            if name in observations:
+                obs[i] = observations[name]
+        o = torch.as_tensor(obs, device=self.device).unsqueeze(1)
+        actions = self.actors(o).squeeze(1).cpu().numpy().astype(np.float32)
+        return {name: actions[i] for i, name in enumerate(self._order) if name in observations}
 
 
 def policy_from_payload(payload: dict[str, Any], device: torch.device | str = "cpu", source: str = "") -> MADDPGPolicy:
     """Build the deterministic policy from a loaded checkpoint payload."""
     config = TrainConfig.from_dict(payload["config"])
     obs_dim, act_dim = int(payload["obs_dim"]), int(payload["act_dim"])
-    actors = nn.ModuleList(Actor(obs_dim, act_dim, config.actor_hidden) for _ in payload["agents"])
+    actors = Actors(len(payload["agents"]), obs_dim, act_dim, config.actor_hidden)
     try:
         actors.load_state_dict(payload["learner"]["actors"])
     except (RuntimeError, KeyError) as exc:
         raise CheckpointError(f"{source}: actor weights do not fit the stored config ({type(exc).__name__}); the file is inconsistent") from None
     actors.to(device).eval()
-    return MADDPGPolicy(list(actors), payload["agents"], obs_dim, device, source)
+    return MADDPGPolicy(actors, payload["agents"], obs_dim, device, source)
 
 
 def load_policy(path: str | os.PathLike, device: str = "auto") -> MADDPGPolicy:

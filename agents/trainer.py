@@ -166,6 +166,7 @@ class Trainer:
 
     EVAL_FIELDS = (
         "episode",
+        "episodes",
         "completion_rate",
         "obstacle_free_rate",
         "robot_collision_rate",
@@ -275,21 +276,33 @@ class Trainer:
     def evaluate_now(self) -> tuple[dict[str, Any], bool]:
         """Evaluate the deterministic actors; write best.pt if this is the best score so far."""
         policy = MADDPGPolicy(self.learner.actors, self.agents, self.obs_dim, self.device, "training")
-        metrics = evaluate(self.eval_env, policy, self.config.eval_episodes, seed=EVAL_SEED).metrics
+        metrics = evaluate(self.eval_env, policy, self.config.eval_episodes, seed=EVAL_SEED, stop_when=self._cannot_beat_best).metrics
         current = score(metrics)
-        improved = self.best_score is None or current > self.best_score
+        complete = metrics["episodes"] == self.config.eval_episodes
+        improved = complete and (self.best_score is None or current > self.best_score)
         if improved:
             self.best_score, self.best_metrics = current, {**metrics, "episode": self.episode}
             save_checkpoint(self.ckpt_dir / "best.pt", self._payload())
         row = {k: metrics.get(k) for k in self.EVAL_FIELDS}
-        row.update(episode=self.episode, best=int(improved))
+        row.update(episode=self.episode, episodes=metrics["episodes"], best=int(improved))
         self._append_csv("eval.csv", self.EVAL_FIELDS, row)
         return metrics, improved
+
+    def _cannot_beat_best(self, results: list) -> bool:
+        # The score's first key is the clean-success rate: once a checkpoint has
+        # more failures than the best one had, it cannot win, so stop evaluating it.
+        if self.best_score is None:
+            return False
+        failures = sum(not r.clean_success for r in results)
+        return failures > (1.0 - self.best_score[0]) * self.config.eval_episodes + 1e-9
 
     # --- the loop (Algorithm 1) -------------------------------------------------
 
     def run_episode(self) -> dict[str, Any]:
-        """One training episode: act with noise, store, update every few steps (lines 3-18)."""
+        """One training episode: act with noise, store, update every few steps (lines 3-18).
+
+        Returns the episode's metrics row; the caller counts the episode once the row is written.
+        """
         cfg = self.config
         episode = self.episode
         observations, _ = self.env.reset(seed=_episode_seed(cfg.seed, episode))  # line 3
@@ -325,10 +338,9 @@ class Trainer:
                 for _ in range(cfg.updates_per_round):
                     losses.append(self.learner.update(self._sample()))  # lines 10-17
                 self._update_time += time.perf_counter() - t0
-        self.episode += 1
         paths = [float(infos[a]["path_length_m"]) for a in self.agents]
         return {
-            "episode": self.episode,
+            "episode": episode + 1,
             "steps": steps,
             "return_total": float(returns.sum()),
             **{f"return_{a}": float(r) for a, r in zip(self.agents, returns)},
@@ -384,6 +396,7 @@ class Trainer:
                 row["wall_s"] = round(time.perf_counter() - start_time, 3)
                 row["steps_per_s"] = round(row["steps"] / max(elapsed, 1e-9), 1)
                 self._append_csv("metrics.csv", self._metrics_fields(), row)
+                self.episode += 1
                 for key in ("return_total", "arcs_welded", "obstacle_contact_steps", "robot_contact_steps", "steps", "path_length_m_total", "noise_std"):
                     writer.add_scalar(f"episode/{key}", row[key], self.episode)
                 if row["critic_loss"] != "":
@@ -399,12 +412,14 @@ class Trainer:
                 ) and self.episode > cfg.warmup_episodes
                 if due_eval:
                     metrics, improved = self.evaluate_now()
-                    for key in ("completion_rate", "obstacle_free_rate", "clean_success_rate", "makespan_steps_censored_mean"):
-                        writer.add_scalar(f"eval/{key}", metrics[key], self.episode)
+                    if metrics["episodes"] == cfg.eval_episodes:  # a cut-short evaluation is not comparable
+                        for key in ("completion_rate", "obstacle_free_rate", "clean_success_rate", "makespan_steps_censored_mean"):
+                            writer.add_scalar(f"eval/{key}", metrics[key], self.episode)
+                    makespan = metrics["makespan_steps_mean"]
                     bar.write(
-                        f"eval @ {self.episode}: completion {metrics['completion_rate']:.0%}, "
-                        f"obstacle-free {metrics['obstacle_free_rate']:.0%}, makespan "
-                        f"{metrics['makespan_steps_mean'] if metrics['makespan_steps_mean'] is None else round(metrics['makespan_steps_mean'], 1)}"
+                        f"eval @ {self.episode}: clean {metrics['clean_success_rate']:.0%}, completion "
+                        f"{metrics['completion_rate']:.0%}, obstacle-free {metrics['obstacle_free_rate']:.0%}, makespan "
+                        f"{'-' if makespan is None else f'{makespan:.1f}'} over {metrics['episodes']} episodes"
                         + ("  (best)" if improved else "")
                     )
                 if self.episode % cfg.checkpoint_every_episodes == 0 or self.episode == total:

@@ -57,6 +57,7 @@ def test_round_trip_restores_identical_actions(tmp_path):
     restored.load_state_dict(load_checkpoint(path)["learner"])
     for p, q in zip(restored.critics.parameters(), learner.critics.parameters()):
         assert torch.equal(p, q)
+    assert restored.critic_optim.state_dict()["param_groups"] == learner.critic_optim.state_dict()["param_groups"]
 
 
 def test_run_folder_resolves_to_best_then_latest(tmp_path):

@@ -9,7 +9,7 @@ from torch import nn
 
 from agents.buffer import Batch, ReplayBuffer
 from agents.config import FAST, PAPER, TrainConfig
-from agents.maddpg import MADDPG, resolve_device, soft_update, td_target
+from agents.maddpg import MADDPG, clip_grad_norm_per_agent_, resolve_device, soft_update, td_target
 from agents.noise import GaussianNoise
 from weldcell.errors import OptionError
 
@@ -28,12 +28,12 @@ def _batch(n_agents=2, obs_dim=3, act_dim=2, size=4, seed=0) -> Batch:
     )
 
 
-def _constant(critic: nn.Module, value: float) -> None:
-    # Zero the last layer's weights: the network outputs ``value`` for every input.
-    last = critic.net[-1]
+def _constant(critics: nn.Module, values: list[float]) -> None:
+    # Zero the last layer's weights: critic i outputs values[i] for every input.
+    last = critics.net[-1]
     with torch.no_grad():
         last.weight.zero_()
-        last.bias.fill_(value)
+        last.bias.copy_(torch.tensor(values).view(-1, 1, 1))
 
 
 def test_soft_update_is_tau_interpolation():
@@ -59,19 +59,68 @@ def test_td_target_stops_at_termination_and_bootstraps_through_truncation():
     torch.testing.assert_close(y, torch.tensor([1 + 9.0, 2.0, 3 + 9.0, -1.0]))
 
 
-def test_critic_step_uses_the_flags_as_computed_by_hand():
+def test_critic_loss_uses_the_flags_as_computed_by_hand():
     learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, gamma=0.5, reward_scale=2.0, grad_clip_norm=0.0))
-    for k in range(2):
-        _constant(learner.target_critics[k], 4.0)  # Q'(x', a') = 4
-        _constant(learner.critics[k], 1.0)  # Q(x, a) = 1
+    _constant(learner.target_critics, [4.0, 4.0])  # Q'(x', a') = 4
+    _constant(learner.critics, [1.0, 0.0])  # Q_0 = 1, Q_1 = 0
     batch = _batch()
+    batch.rewards[:, 0] = torch.tensor([0.0, 0.0, 0.0, 0.0])
     batch.rewards[:, 1] = torch.tensor([1.0, 0.0, -1.0, 2.0])
     batch.terminated = torch.tensor([0.0, 1.0, 0.0, 0.0])
     batch.truncated = torch.tensor([0.0, 0.0, 1.0, 1.0])
-    next_actions = learner.target_actions(batch)
-    loss = learner.critic_step(1, batch, next_actions)
-    # y = 2r + 0.5*4*(1-term) = [4, 0, 0, 6]; loss = mean((y - 1)^2) = (9 + 1 + 1 + 25) / 4 = 9
-    assert loss == pytest.approx(9.0)
+    losses = learner.critic_losses(learner._stack(batch))
+    # robot 1: y = 2r + 0.5*4*(1-term) = [4, 0, 0, 6]; loss = mean((y - 0)^2) = (16 + 0 + 0 + 36) / 4 = 13
+    # robot 0: y = 0 + 2*(1-term) = [2, 0, 2, 2]; loss = mean((y - 1)^2) = (1 + 1 + 1 + 1) / 4 = 1
+    torch.testing.assert_close(losses, torch.tensor([1.0, 13.0]))
+
+
+def test_batched_networks_equal_separate_ones():
+    # Row i of the stacked networks is robot i's own MLP: check it against plain matrix products.
+    learner = MADDPG(3, 4, 2, SMALL)
+    batch = learner._stack(_batch(n_agents=3, obs_dim=4))
+    q = learner.critics(batch.obs.flatten(2), batch.actions.flatten(2))
+    first, last = learner.critics.net[0], learner.critics.net[-1]
+    xa = torch.cat([batch.obs[0].flatten(1), batch.actions[0].flatten(1)], dim=1)
+    for i in range(3):
+        hidden = torch.relu(xa @ first.weight[i] + first.bias[i])
+        torch.testing.assert_close(q[i], (hidden @ last.weight[i] + last.bias[i]).squeeze(-1))
+    mu = learner.actors(batch.obs[0].transpose(0, 1))  # (3, S, 2): robot i's action from o_i
+    a0, a1 = learner.actors.net[0], learner.actors.net[-1]
+    for i in range(3):
+        expected = torch.tanh(torch.relu(batch.obs[0, :, i] @ a0.weight[i] + a0.bias[i]) @ a1.weight[i] + a1.bias[i])
+        torch.testing.assert_close(mu[i], expected)
+
+
+def test_actor_loss_of_a_robot_reaches_only_its_own_actor():
+    learner = MADDPG(3, 3, 2, SMALL)
+    batch = learner._stack(_batch(n_agents=3))
+    params = list(learner.actors.parameters())
+    grads = torch.autograd.grad(learner.actor_losses(batch)[1], params)
+    for g in grads:
+        assert g[1].abs().sum() > 0  # robot 1's actor moves ...
+        assert torch.all(g[0] == 0) and torch.all(g[2] == 0)  # ... the others' do not
+    # The other robots' actions in critic 1's input come from the buffer, not from their actors.
+    critic_in = torch.where(learner._own_slot, learner.actors(learner._own(batch.obs)).unsqueeze(2), batch.actions)
+    torch.testing.assert_close(critic_in[1, :, 0], batch.actions[0, :, 0])
+    torch.testing.assert_close(critic_in[1, :, 2], batch.actions[0, :, 2])
+
+
+def test_actor_step_leaves_the_critics_and_targets_alone():
+    learner = MADDPG(3, 3, 2, SMALL)
+    batch = learner._stack(_batch(n_agents=3))
+    before = {name: _params(getattr(learner, name)) for name in ("actors", "critics", "target_actors", "target_critics")}
+    learner._step(learner.actor_optim, learner.actors, learner.actor_losses(batch))
+    assert not _same(learner.actors, before["actors"])
+    for name in ("critics", "target_actors", "target_critics"):
+        assert _same(getattr(learner, name), before[name]), name
+    assert all(p.grad is None for p in learner.critics.parameters())  # no gradient leaked into the critics
+
+
+def test_critic_loss_of_a_robot_reaches_only_its_own_critic():
+    learner = MADDPG(2, 3, 2, SMALL)
+    batch = learner._stack(_batch())
+    grads = torch.autograd.grad(learner.critic_losses(batch)[0], list(learner.critics.parameters()))
+    assert all(g[0].abs().sum() > 0 and torch.all(g[1] == 0) for g in grads)
 
 
 def _params(module: nn.Module) -> list[torch.Tensor]:
@@ -82,38 +131,11 @@ def _same(module: nn.Module, before: list[torch.Tensor]) -> bool:
     return all(torch.equal(p, q) for p, q in zip(module.parameters(), before))
 
 
-def test_actor_loss_moves_only_the_agents_own_actor():
-    learner = MADDPG(3, 3, 2, SMALL)
-    before = {
-        name: [_params(m) for m in getattr(learner, name)]
-        for name in ("actors", "critics", "target_actors", "target_critics")
-    }
-    learner.actor_step(1, _batch(n_agents=3))
-    assert not _same(learner.actors[1], before["actors"][1])
-    for k in (0, 2):
-        assert _same(learner.actors[k], before["actors"][k])
-    for name in ("critics", "target_actors", "target_critics"):
-        for k in range(3):
-            assert _same(getattr(learner, name)[k], before[name][k]), (name, k)
-    # No gradient leaked into the critic either (it would bias its next step).
-    assert all(p.grad is None for p in learner.critics[1].parameters())
-
-
-def test_critic_step_moves_only_that_critic():
-    learner = MADDPG(2, 3, 2, SMALL)
-    batch = _batch()
-    before = [_params(c) for c in learner.critics] + [_params(a) for a in learner.actors]
-    learner.critic_step(0, batch, learner.target_actions(batch))
-    assert not _same(learner.critics[0], before[0])
-    assert _same(learner.critics[1], before[1])
-    assert _same(learner.actors[0], before[2]) and _same(learner.actors[1], before[3])
-
-
 def test_full_update_moves_targets_by_tau():
     learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, tau=0.1))
-    old_target = _params(learner.target_actors[0])
+    old_target = _params(learner.target_actors)
     learner.update(_batch())
-    for t, s, o in zip(learner.target_actors[0].parameters(), learner.actors[0].parameters(), old_target):
+    for t, s, o in zip(learner.target_actors.parameters(), learner.actors.parameters(), old_target):
         torch.testing.assert_close(t, 0.1 * s + 0.9 * o)
     assert learner.updates == 1
 
@@ -124,14 +146,22 @@ def test_per_agent_minibatches_are_accepted():
     assert set(losses) == {"critic_loss", "actor_loss"} and np.isfinite(losses["critic_loss"])
 
 
-def test_gradient_clipping_bounds_the_step():
-    # With Adam the first step is lr * sign-ish; instead check the clipped gradient norm directly.
+def test_gradient_clipping_is_per_robot():
     learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, grad_clip_norm=1e-3))
     batch = _batch()
-    batch.rewards *= 1e3  # a huge TD error: an unclipped gradient norm far above 1e-3
-    learner.critic_step(0, batch, learner.target_actions(batch))
-    norm = torch.sqrt(sum(p.grad.pow(2).sum() for p in learner.critics[0].parameters()))
-    assert norm.item() == pytest.approx(1e-3, rel=1e-3)
+    batch.rewards[:, 0] *= 1e3  # robot 0: a huge TD error, a gradient norm far above 1e-3
+    batch.rewards[:, 1] = 1e-5  # robot 1: a tiny one, a gradient norm below the limit
+    _constant(learner.critics, [0.0, 0.0])
+    _constant(learner.target_critics, [0.0, 0.0])
+    params = list(learner.critics.parameters())
+    learner.critic_losses(learner._stack(batch)).sum().backward(inputs=params)
+    before = torch.sqrt(sum(p.grad.pow(2).flatten(1).sum(1) for p in params))
+    assert before[0] > 1.0 and 0.0 < before[1] < 1e-3
+    norms = clip_grad_norm_per_agent_(params, 1e-3)
+    after = torch.sqrt(sum(p.grad.pow(2).flatten(1).sum(1) for p in params))
+    torch.testing.assert_close(norms, before)
+    assert after[0].item() == pytest.approx(1e-3, rel=1e-3)  # clipped to the limit
+    torch.testing.assert_close(after[1], before[1])  # below the limit: untouched
 
 
 def test_learner_fits_a_one_step_bandit():
@@ -144,7 +174,7 @@ def test_learner_fits_a_one_step_bandit():
     for _ in range(512):
         a = rng.uniform(-1, 1, size=(1, 1))
         buffer.add(np.ones((1, 1)), a, -((a[:, 0] - 0.5) ** 2), np.ones((1, 1)), True, False)
-    for _ in range(600):
+    for _ in range(300):
         learner.update(buffer.sample(64))
     assert learner.act(np.ones((1, 1), np.float32))[0, 0] == pytest.approx(0.5, abs=0.1)
 

@@ -61,6 +61,11 @@ class EpisodeResult:
     def robot_collision(self) -> bool:
         return self.robot_contact_steps > 0
 
+    @property
+    def clean_success(self) -> bool:
+        """Every arc welded and no contact of any kind."""
+        return self.completed and not self.obstacle_collision and not self.robot_collision
+
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d.pop("trajectory")
@@ -118,7 +123,7 @@ def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = 
     returns = np.array([e.returns for e in episodes])
     obstacle = np.array([e.obstacle_collision for e in episodes])
     robot = np.array([e.robot_collision for e in episodes])
-    clean = completed & ~obstacle & ~robot
+    clean = np.array([e.clean_success for e in episodes])
     return {
         "episodes": n,
         "completion_rate": float(completed.mean()),
@@ -178,14 +183,21 @@ def evaluate(
     record_trajectories: bool = False,
     label: str = "",
     on_episode: Callable[[EpisodeResult], None] | None = None,
+    stop_when: Callable[[list[EpisodeResult]], bool] | None = None,
 ) -> Evaluation:
-    """Run ``episodes`` rollouts with reset seeds ``seed, seed+1, ...`` and summarise them."""
+    """Run ``episodes`` rollouts with reset seeds ``seed, seed+1, ...`` and summarise them.
+
+    ``stop_when(results_so_far)`` returning True ends the evaluation early (the
+    summary then covers the episodes run; ``metrics["episodes"]`` says how many).
+    """
     results = []
     for k in range(episodes):
         result = run_episode(env, policy, seed=seed + k, record_trajectory=record_trajectories)
         results.append(result)
         if on_episode is not None:
             on_episode(result)
+        if stop_when is not None and stop_when(results):
+            break
     metrics = summarize(results, env.task.config.time_limit_steps)
     scene = str(env.scene.source) if env.scene.source is not None else env.scene.label
     return Evaluation(policy=label or type(policy).__name__, scene=scene, metrics=metrics, episodes=results)

@@ -160,26 +160,31 @@ def task_options_from_args(args: argparse.Namespace, names: list[str]) -> dict[s
 _RESUME_OVERRIDES = ("episodes", "device", "torch_threads")
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def add_train_arguments(parser: argparse.ArgumentParser, default_out: str = "runs/<scene>_<preset>_seed<seed>_<time>") -> None:
+    """The flags of ``train`` (also used by ``pipeline``): scene, preset, run folder, learner and task options."""
     from agents.config import DEFAULT_PRESET, PRESETS, TrainConfig
 
+    parser.add_argument("--scene", default="paper", help="bundled scene name (paper, paper_b) or an MJCF file (default: paper)")
+    parser.add_argument("--preset", default=DEFAULT_PRESET, choices=sorted(PRESETS), help=f"hyperparameter preset (default: {DEFAULT_PRESET}; paper = the paper exactly)")
+    parser.add_argument("--out", type=Path, default=None, metavar="RUN_DIR", help=f"run folder (default: {default_out})")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out from checkpoints/latest.pt (and its buffer, if saved)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    group = parser.add_argument_group(f"learner options (agents.config.TrainConfig; shown: the {DEFAULT_PRESET} preset)")
+    parser.set_defaults(
+        _train_fields=add_dataclass_flags(group, TrainConfig, defaults=PRESETS[DEFAULT_PRESET], default_note=DEFAULT_PRESET),
+        _task_fields=add_task_flags(parser),
+    )
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "train",
         help="train MADDPG on a scene (run folder: config, metrics, TensorBoard, checkpoints)",
         description="Train MADDPG (paper Algorithm 1) on a scene. Flags not given take the preset's value; "
         "--resume continues RUN_DIR from its latest checkpoint with its saved config.",
     )
-    parser.add_argument("--scene", default="paper", help="bundled scene name (paper, paper_b) or an MJCF file (default: paper)")
-    parser.add_argument("--preset", default=DEFAULT_PRESET, choices=sorted(PRESETS), help=f"hyperparameter preset (default: {DEFAULT_PRESET}; paper = the paper exactly)")
-    parser.add_argument("--out", type=Path, default=None, metavar="RUN_DIR", help="run folder (default: runs/<scene>_<preset>_seed<seed>_<time>)")
-    parser.add_argument("--resume", action="store_true", help="continue the run in --out from checkpoints/latest.pt (and its buffer, if saved)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    group = parser.add_argument_group("learner options (agents.config.TrainConfig; shown: the fast preset)")
-    parser.set_defaults(
-        func=run,
-        _train_fields=add_dataclass_flags(group, TrainConfig, defaults=PRESETS[DEFAULT_PRESET], default_note="fast"),
-        _task_fields=add_task_flags(parser),
-    )
+    add_train_arguments(parser)
+    parser.set_defaults(func=run)
 
 
 def build_train_config(args: argparse.Namespace):

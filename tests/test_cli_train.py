@@ -1,0 +1,138 @@
+"""What a user types: `weldcell train`, then `evaluate`, then `render`, in subprocesses; resume; Ctrl-C."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import TWO_ARCS, TWO_ROBOTS, cell_xml
+
+# A tiny, quick configuration: 2 robots, short episodes, small networks.
+TINY = [
+    "--warmup-episodes", "1",
+    "--batch-size", "32",
+    "--update-every-steps", "4",
+    "--actor-hidden", "32,32",
+    "--critic-hidden", "32,32",
+    "--eval-every-episodes", "2",
+    "--eval-episodes", "2",
+    "--checkpoint-every-episodes", "1",
+    "--task-time-limit-steps", "40",
+    "--no-progress",
+]  # fmt: skip
+
+
+def weldcell(*args: str, timeout: float = 120, check: bool = True) -> subprocess.CompletedProcess:
+    result = subprocess.run(
+        [sys.executable, "-m", "weldcell", *args], capture_output=True, text=True, timeout=timeout, env={**os.environ, "MUJOCO_GL": "osmesa"}
+    )
+    if check and result.returncode != 0:
+        raise AssertionError(f"weldcell {' '.join(args)} exited {result.returncode}:\n{result.stdout}\n{result.stderr}")
+    return result
+
+
+@pytest.fixture
+def scene(write_scene) -> Path:
+    return write_scene(cell_xml(TWO_ROBOTS, TWO_ARCS))
+
+
+def _rows(path: Path) -> list[dict]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_train_evaluate_render_smoke(tmp_path, scene):
+    run = tmp_path / "run"
+    out = weldcell("train", "--scene", str(scene), "--episodes", "3", "--seed", "1", "--out", str(run), *TINY)
+    assert "run folder" in out.stdout and "updates/s" in out.stdout
+    # The run folder has what the issue lists.
+    config = json.loads((run / "config.json").read_text())
+    assert config["train"]["episodes"] == 3 and config["train"]["batch_size"] == 32 and config["task"]["time_limit_steps"] == 40
+    assert config["agents"] == ["robot_a", "robot_b"]
+    rows = _rows(run / "metrics.csv")
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3]
+    assert {"return_robot_a", "return_robot_b", "arcs_welded", "obstacle_contact_steps", "robot_contact_steps", "path_length_m_total"} <= set(rows[0])
+    assert all(int(r["steps"]) <= 40 for r in rows)
+    assert (run / "checkpoints" / "latest.pt").is_file() and (run / "checkpoints" / "best.pt").is_file()
+    assert (run / "checkpoints" / "buffer.npz").is_file()
+    assert any(p.name.startswith("events.out.tfevents") for p in (run / "tb").iterdir())
+
+    result_json = tmp_path / "eval.json"
+    out = weldcell("evaluate", "--checkpoint", str(run / "checkpoints" / "best.pt"), "--episodes", "3", "--out", str(result_json), "--no-progress")
+    assert "completion (all arcs)" in out.stdout
+    data = json.loads(result_json.read_text())
+    assert data["metrics"]["episodes"] == 3 and len(data["episodes"]) == 3
+    # The checkpoint brought its scene and task options: episodes end by the 40-step limit.
+    assert all(e["steps"] <= 40 for e in data["episodes"])
+    assert set(data["metrics"]) >= {"completion_rate", "arcs_welded_mean", "obstacle_collision_rate", "robot_collision_rate", "makespan_steps_mean", "path_length_m_per_robot", "path_length_m_total", "return_mean"}
+
+    video = tmp_path / "policy.mp4"
+    out = weldcell("render", "--checkpoint", str(run), "--scene", str(scene), "--out", str(video), "--max-steps", "5", "--no-progress", check=False)
+    if out.returncode == 2 and "install" in out.stderr:  # no OpenGL library on this machine
+        pytest.skip(f"rendering unavailable: {out.stderr.strip()}")
+    assert out.returncode == 0, out.stderr
+    assert video.stat().st_size > 1000
+
+
+def test_greedy_goes_through_the_same_evaluation(tmp_path, scene):
+    out_json = tmp_path / "greedy.json"
+    weldcell("evaluate", "--policy", "greedy", "--scene", str(scene), "--episodes", "2", "--out", str(out_json), "--no-progress")
+    metrics = json.loads(out_json.read_text())["metrics"]
+    # Two free robots each drive 0.5 m to their own arc and weld it: every episode completes, untouched.
+    assert metrics["completion_rate"] == 1.0 and metrics["obstacle_collision_rate"] == 0.0
+    assert metrics["arcs_welded_mean"] == 2.0
+
+
+def test_resume_continues_the_episode_count_and_refuses_new_options(tmp_path, scene):
+    run = tmp_path / "run"
+    weldcell("train", "--scene", str(scene), "--episodes", "2", "--out", str(run), *TINY)
+    out = weldcell("train", "--out", str(run), "--resume", "--episodes", "4", "--no-progress")
+    assert "replay buffer restored" in out.stdout
+    assert [int(r["episode"]) for r in _rows(run / "metrics.csv")] == [1, 2, 3, 4]
+    refused = weldcell("train", "--out", str(run), "--resume", "--batch-size", "64", check=False)
+    assert refused.returncode == 2 and "--batch-size" in refused.stderr and "Traceback" not in refused.stderr
+    again = weldcell("train", "--scene", str(scene), "--out", str(run), "--episodes", "1", check=False)
+    assert again.returncode == 2 and "--resume" in again.stderr
+
+
+def test_unreadable_checkpoint_is_one_line(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x00garbage")
+    out = weldcell("evaluate", "--checkpoint", str(bad), "--episodes", "1", check=False)
+    assert out.returncode == 2
+    assert out.stderr.strip().count("\n") == 0 and str(bad) in out.stderr and "Traceback" not in out.stderr
+
+
+def test_ctrl_c_saves_and_exits_cleanly(tmp_path, scene):
+    run = tmp_path / "run"
+    args = ["train", "--scene", str(scene), "--episodes", "1000", "--out", str(run), *TINY, "--checkpoint-every-episodes", "1000"]
+    proc = subprocess.Popen([sys.executable, "-m", "weldcell", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not ((run / "metrics.csv").exists() and len(_rows(run / "metrics.csv")) >= 3):
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and "--resume" in stdout
+    rows = len(_rows(run / "metrics.csv"))
+    assert rows >= 3
+    from agents.checkpoint import load_checkpoint
+
+    # The checkpoint written on Ctrl-C holds the episodes done (none was due by the schedule); a
+    # row written just before the signal but not yet counted is dropped on resume.
+    saved = load_checkpoint(run / "checkpoints" / "latest.pt")["progress"]["episode"]
+    assert saved in (rows, rows - 1)
+    out = weldcell("train", "--out", str(run), "--resume", "--episodes", str(saved + 1), "--no-progress")
+    assert f"resume: episode {saved}" in out.stdout
+    assert [int(r["episode"]) for r in _rows(run / "metrics.csv")] == list(range(1, saved + 2))
