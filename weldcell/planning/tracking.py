@@ -45,7 +45,7 @@ from weldcell import welding
 from weldcell.errors import WeldcellError
 from weldcell.planning.geometry import Path, TangentGraph
 from weldcell.planning.plan import Leg, Plan, PlanConfig, plan_scene, planning_disks
-from weldcell.planning.timing import MotionLimits, SpeedProfile
+from weldcell.planning.timing import MotionLimits, SpeedProfile, travel_time_s
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,8 @@ class TrackingConfig:
     """A stopped robot predicts its path at least at this speed, so it waits until the way is clear, m/s."""
     parked_clearance_m: float = 0.04
     """A path passing closer than this (plus both radii) to a parked robot gets a detour, metres."""
+    seam_spacing_m: float = 0.04
+    """Spacing of the disks that stand for a seam being welded when a robot plans around it, metres."""
     stopped_mps: float = 0.03
     """Below this speed a braking robot counts as stopped and takes its new path, m/s."""
 
@@ -90,6 +92,7 @@ class _LegTracker:
         self.goal = np.asarray(path.end, float)
         self.index = 0
         self.s = 0.0
+        self.closest = self.points[0]
         # Profile arc length and sampled arc length differ a little on arcs (chords): rescale.
         self.scale = self.profile.length_m / self.cum[-1] if self.cum[-1] > 0 else 1.0
 
@@ -110,6 +113,7 @@ class _LegTracker:
         k = int(np.argmin(np.linalg.norm(closest - p, axis=1)))
         self.index = lo + k
         self.s = float(self.cum[lo + k] + t[k])
+        self.closest = closest[k]
         return self.s, closest[k]
 
     def at(self, s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -177,7 +181,7 @@ class PlannerPolicy:
         self.trackers: list[_LegTracker | None] = [None] * n
         self.owner: dict[int, int] = {}  # arc index -> robot the plan gives it to
         self.hold = self.task.positions.copy()
-        self._last_parked: list[int] = []
+        self._last_blockers: tuple = ()
         self._fresh = True
         self.braking: list[_LegTracker | None] = [None] * n  # old path to brake along after a replan
         self._stopping: set[int] = set()
@@ -265,40 +269,75 @@ class PlannerPolicy:
         state = self.task.state
         return [j for j in range(self.task.n_robots) if state.robot_arc[j] == welding.FREE and self.trackers[j] is None]
 
-    def _path_to(self, i: int, goal: np.ndarray, parked: list[int]) -> Path | None:
-        """Shortest path for robot i from where it is to ``goal``, around the obstacles and the parked robots."""
+    def _seam_ahead(self, j: int) -> np.ndarray:
+        """(k, 2) points on the rest of the seam welder j is on, from where it is to the end."""
+        t = self.task
+        arc = int(t.state.robot_arc[j])
+        rest = (1.0 - t.state.arc_progress[arc]) * t.geometry.lengths[arc]
+        s = np.linspace(0.0, rest, max(2, int(np.ceil(rest / self.tracking.seam_spacing_m)) + 1))
+        return t.positions[j] + s[:, None] * t.geometry.directions[arc]
+
+    def _path_to(self, i: int, goal: np.ndarray, parked: list[int], welders: list[int] = ()) -> Path | None:
+        """Shortest path for robot i from where it is to ``goal``, around the obstacles, the parked
+        robots and the rest of the seams of ``welders``."""
         t = self.task
         p = t.positions[i].copy()
         try:
             centers, radii, box = planning_disks(self.scene, t.robot_radii[i], self.config.margin_m, np.array([p, goal]))
         except WeldcellError:
             return None
-        others = [j for j in parked if j != i]
-        if others:
-            where = t.positions[others]
-            contact = t.robot_radii[i] + t.robot_radii[others]
-            grown = contact + self.config.margin_m
-            # Like obstacles: never grow a parked robot over the points this robot must pass.
-            room = np.minimum(np.linalg.norm(where - p, axis=1), np.linalg.norm(where - goal, axis=1))
-            grown = np.where(room < grown, contact + 0.5 * np.maximum(room - contact, 0.0), grown)
-            centers, radii = np.concatenate([centers, where]), np.concatenate([radii, grown])
+        where, contact, keep = [], [], []
+        for j in parked:
+            if j != i:
+                where.append(t.positions[j][None, :])
+                contact.append(np.array([t.robot_radii[i] + t.robot_radii[j]]))
+                keep.append(np.array([self.config.margin_m]))
+        for j in welders:
+            seam = self._seam_ahead(j)
+            where.append(seam)
+            contact.append(np.full(len(seam), t.robot_radii[i] + t.robot_radii[j]))
+            # A moving welder: pass it wider than the yielding distance, or we would stop for it anyway.
+            keep.append(np.full(len(seam), max(self.config.margin_m, self.tracking.yield_distance_m + 0.01)))
+        if where:
+            where_a, contact_a = np.concatenate(where), np.concatenate(contact)
+            grown = contact_a + np.concatenate(keep)
+            # Like obstacles: never grow a blocker over the points this robot must pass.
+            room = np.minimum(np.linalg.norm(where_a - p, axis=1), np.linalg.norm(where_a - goal, axis=1))
+            grown = np.where(room < grown, contact_a + 0.5 * np.maximum(room - contact_a, 0.0), grown)
+            centers, radii = np.concatenate([centers, where_a]), np.concatenate([radii, grown])
         return TangentGraph(np.array([p, goal]), centers, radii, box).path(0, 1)
 
-    def _avoid_parked(self, parked: list[int]) -> None:
-        """Give every robot whose remaining path runs into a parked robot a detour around it."""
-        t = self.task
+    def _avoid_blockers(self, parked: list[int]) -> None:
+        """Detour robots whose remaining path runs into a parked robot, or along a seam being welded
+        when going round is quicker than waiting for the welder to pass."""
+        t, tr = self.task, self.tracking
+        welders = [j for j in range(t.n_robots) if t.state.robot_arc[j] != welding.FREE]
         for i in range(t.n_robots):
             tracker = self.trackers[i]
-            if tracker is None or not parked or self.braking[i] is not None:
+            if tracker is None or self.braking[i] is not None or t.state.robot_arc[i] != welding.FREE:
                 continue
             rest = tracker.points[tracker.index :]
-            clear = self.tracking.parked_clearance_m
-            near = [j for j in parked if np.linalg.norm(rest - t.positions[j], axis=1).min() < t.robot_radii[i] + t.robot_radii[j] + clear]
-            if not near:
+            reach = t.robot_radii[i] + tr.parked_clearance_m
+            blocked = [j for j in parked if j != i and np.linalg.norm(rest - t.positions[j], axis=1).min() < reach + t.robot_radii[j]]
+            wait, crossing = 0.0, []
+            for j in welders:
+                seam = self._seam_ahead(j)
+                close = np.linalg.norm(rest[:, None, :] - seam[None, :, :], axis=2).min(axis=0) < reach + t.robot_radii[j]
+                if close.any():
+                    crossing.append(j)
+                    # The welder clears our path once it passes the last seam point near it.
+                    last = int(np.flatnonzero(close)[-1])
+                    wait = max(wait, (last + 1) * tr.seam_spacing_m / t.config.weld_speed_mps)
+            if not blocked and not crossing:
                 continue
-            path = self._path_to(i, tracker.goal, parked)
-            if path is not None:
-                self.trackers[i] = _LegTracker(path, self.limits, self.tracking.sample_step_m)
+            path = self._path_to(i, tracker.goal, parked, crossing)
+            if path is None:
+                continue
+            if not blocked:
+                remaining = tracker.profile.duration_s * (1.0 - tracker.s / max(tracker.length_m, 1e-9))
+                if travel_time_s(path, self.limits) >= remaining + wait:
+                    continue  # waiting for the welder is quicker
+            self.trackers[i] = _LegTracker(path, self.limits, tr.sample_step_m)
 
     def _predict(self, j: int, times: np.ndarray, min_speed: float = 0.0) -> np.ndarray:
         """(k, 2) where robot j will be at ``times`` (s) from now, by its own rule of motion."""
@@ -395,9 +434,10 @@ class PlannerPolicy:
         before = [tr for tr in self.trackers]
         self._advance_queues()
         parked = self._parked()
-        if parked != self._last_parked or any(a is not b for a, b in zip(before, self.trackers)) or self._fresh:
-            self._avoid_parked(parked)
-            self._last_parked, self._fresh = parked, False
+        blockers = (tuple(parked), tuple(t.state.robot_arc.tolist()))
+        if blockers != self._last_blockers or any(a is not b for a, b in zip(before, self.trackers)) or self._fresh:
+            self._avoid_blockers(parked)
+            self._last_blockers, self._fresh = blockers, False
         actions = {}
         self._stopping: set[int] = set()  # robots that brake this step (decided in priority order)
         for i, agent in enumerate(self.agents):
@@ -426,6 +466,9 @@ class PlannerPolicy:
             instead = self._yield(i, welders_only=parked_here)
             # Braking or parked robots stop anyway; they only act on a step aside.
             if instead is not None and (tracker is not None and self.braking[i] is None or np.any(instead)):
+                if not np.any(instead) and tracker is not None:
+                    # Stop where we are on the path: brake along it, still pulled onto it (it may curve).
+                    instead = self.tracking.lateral_gain * (tracker.closest - p)
                 v_ref = instead
                 self._stopping.add(i)
                 if parked_here:
