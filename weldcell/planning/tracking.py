@@ -46,6 +46,7 @@ from weldcell.errors import WeldcellError
 from weldcell.planning.geometry import Path, TangentGraph
 from weldcell.planning.plan import Leg, Plan, PlanConfig, plan_scene, planning_disks
 from weldcell.planning.timing import MotionLimits, SpeedProfile, travel_time_s
+from weldcell.scene import WORKSPACE_HALF_M
 
 
 @dataclass(frozen=True)
@@ -377,6 +378,20 @@ class PlannerPolicy:
                 where[k0:] = t.geometry.starts[arc] + ride[:, None] * t.geometry.directions[arc]
         return where
 
+    def _room_to_step(self, i: int, direction: np.ndarray) -> bool:
+        """True when robot i can step ``direction`` (unit) a few centimetres without nearing an obstacle or wall."""
+        t = self.task
+        r = t.robot_radii[i]
+        for d in (0.03, 0.06):
+            q = t.positions[i] + d * direction
+            if np.any(np.abs(q) > WORKSPACE_HALF_M - r - 0.01):
+                return False
+            if len(t.obstacle_centers) and np.any(
+                np.linalg.norm(t.obstacle_centers - q, axis=1) < t.obstacle_radii + r + 0.01
+            ):
+                return False
+        return True
+
     def _yield(self, i: int, welders_only: bool = False) -> np.ndarray | None:
         """None to go on; else the velocity (m/s) robot i should take instead: stop, or step aside.
 
@@ -418,12 +433,13 @@ class PlannerPolicy:
                 offset = p - theirs[k]
                 if float(np.linalg.norm(heading)) > 1e-9:
                     side = np.array([-heading[1], heading[0]])
-                    away = side if float(side @ offset) >= 0 else -side
+                    sides = [side, -side] if float(side @ offset) >= 0 else [-side, side]
                 else:
-                    away = offset
-                norm = float(np.linalg.norm(away))
-                if norm > 1e-9:
-                    return away / norm * tr.yield_lookahead_mps
+                    sides = [offset]
+                for away in sides:
+                    norm = float(np.linalg.norm(away))
+                    if norm > 1e-9 and self._room_to_step(i, away / norm):
+                        return away / norm * tr.yield_lookahead_mps
             return np.zeros(2)
         return None
 
