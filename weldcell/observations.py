@@ -48,35 +48,31 @@ def observation_layout(n_robots: int, n_arcs: int, n_obstacles: int) -> dict[str
 
 
 class Proximity:
-    """Relative positions and distances at one instant, computed once per step.
+    """Relative positions (and neighbours' relative velocities) and distances at one instant.
 
-    The observation (slots and masks) and the rewards (eqs. 4 and 5) both read
-    these, so each pairwise distance is computed once. Arc starts, arc ends,
-    obstacle centres and the other robots are stacked into one target array,
-    so this is four numpy calls whatever the scene size.
+    Computed once per step: the observation (slots and masks) and the rewards
+    (eqs. 4 and 5) both read it. Arc starts and ends (interleaved) and obstacle
+    centres are one stacked target array, the other robots another, so this
+    is a handful of numpy calls whatever the scene size. Valid until the next
+    step (the observer reads it straight away).
     """
 
-    __slots__ = ("rel", "dist", "rel_start", "rel_end", "rel_obstacle", "rel_neighbour", "d_start", "d_obstacle", "d_neighbour")
+    __slots__ = ("rel_fixed", "rel_neighbour", "d_start", "d_obstacle", "d_neighbour", "state")
 
-    def __init__(self, positions: np.ndarray, fixed_targets: np.ndarray, others: np.ndarray, m: int, k: int) -> None:
-        n, f = len(positions), len(fixed_targets)
-        p = positions[:, None, :]
-        # (n, 2m + k + n - 1, 2): starts, ends, obstacle centres, then the other robots.
-        self.rel = rel = np.empty((n, f + others.shape[1], 2))
-        np.subtract(fixed_targets, p, out=rel[:, :f])
-        np.subtract(positions[others], p, out=rel[:, f:])
-        self.dist = dist = np.hypot(rel[..., 0], rel[..., 1])
-        self.rel_start = rel[:, :m]
-        """(n, m, 2) arc starts relative to each robot."""
-        self.rel_end = rel[:, m : 2 * m]
-        self.rel_obstacle = rel[:, 2 * m : f]
-        self.rel_neighbour = rel[:, f:]
-        self.d_start = dist[:, :m]
+    def __init__(self, positions: np.ndarray, velocities: np.ndarray, fixed_targets: np.ndarray, others: np.ndarray, m: int) -> None:
+        self.state = state = np.concatenate((positions, velocities), axis=1)
+        """(n, 4) x, y, vx, vy of every robot."""
+        self.rel_fixed = rel = fixed_targets - positions[:, None, :]
+        """(n, 2m + k, 2): arc 0 start, arc 0 end, arc 1 start, ..., then obstacle centres, relative to each robot."""
+        self.rel_neighbour = state[others] - state[:, None, :]
+        """(n, n-1, 4) relative position and velocity of every other robot, in neighbour-slot order."""
+        dist = np.hypot(rel[..., 0], rel[..., 1])
+        self.d_start = dist[:, 0 : 2 * m : 2]
         """(n, m) distance d(i, j, t) of eq. (4)."""
-        self.d_obstacle = dist[:, 2 * m : f]
+        self.d_obstacle = dist[:, 2 * m :]
         """(n, k) ||p_i - p_Ok|| of eq. (5)."""
-        self.d_neighbour = dist[:, f:]
-        """(n, n-1) distance to every other robot, in neighbour-slot order."""
+        self.d_neighbour = np.hypot(self.rel_neighbour[..., 0], self.rel_neighbour[..., 1])
+        """(n, n-1) distance to every other robot."""
 
 
 class LocalObserver:
@@ -97,38 +93,45 @@ class LocalObserver:
         self.sensing_radius_m = float(sensing_radius_m)
         n = len(self.robot_radii)
         self.n, self.m, self.k = n, len(geometry.starts), len(self.obstacle_radii)
+        m, k = self.m, self.k
         self.others = other_robots(n)
         """others[i] = indices of every robot but i, in index order (the neighbour slots)."""
-        self.size = observation_size(self.n, self.m, self.k)
-        self.layout = observation_layout(self.n, self.m, self.k)
-        self._fixed_targets = np.concatenate([geometry.starts, geometry.ends, self.obstacle_centers])
+        self.size = observation_size(n, m, k)
+        self.layout = observation_layout(n, m, k)
+        arc_points = np.stack([geometry.starts, geometry.ends], axis=1).reshape(2 * m, 2)
+        self._fixed_targets = np.concatenate([arc_points, self.obstacle_centers])
         self._robot_index = np.arange(n)[:, None]
         # One float32 buffer, written in place through views shaped like the slots.
         self._obs = np.zeros((n, self.size), np.float32)
         L = self.layout
         self._self = self._obs[:, L["self"]]
-        self._arcs = self._obs[:, L["arcs"]].reshape(n, self.m, ARC_SIZE)
+        self._arcs = self._obs[:, L["arcs"]].reshape(n, m, ARC_SIZE)
         self._neighbours = self._obs[:, L["neighbours"]].reshape(n, n - 1, NEIGHBOUR_SIZE)
-        self._obstacles = self._obs[:, L["obstacles"]].reshape(n, self.k, OBSTACLE_SIZE)
-        self._neighbour_radii = self.robot_radii[self.others]
+        self._obstacles = self._obs[:, L["obstacles"]].reshape(n, k, OBSTACLE_SIZE)
+        # Slot templates: the constant entries (visible = 1, radius) are written once; the mask multiplies.
+        self._neighbour_slots = np.zeros((n, n - 1, NEIGHBOUR_SIZE))
+        self._neighbour_slots[..., 0] = 1.0
+        self._neighbour_slots[..., 5] = self.robot_radii[self.others]
+        self._obstacle_slots = np.zeros((n, k, OBSTACLE_SIZE))
+        self._obstacle_slots[..., 0] = 1.0
+        self._obstacle_slots[..., 3] = self.obstacle_radii
         self._obstacle_reach = self.sensing_radius_m + self.obstacle_radii
 
-    def proximity(self, positions: np.ndarray) -> Proximity:
-        return Proximity(positions, self._fixed_targets, self.others, self.m, self.k)
+    def proximity(self, positions: np.ndarray, velocities: np.ndarray) -> Proximity:
+        return Proximity(positions, velocities, self._fixed_targets, self.others, self.m)
 
-    def __call__(self, positions: np.ndarray, velocities: np.ndarray, state: WeldState, prox: Proximity | None = None) -> np.ndarray:
-        prox = prox if prox is not None else self.proximity(positions)
+    def __call__(self, state: WeldState, prox: Proximity) -> np.ndarray:
+        """The (n, obs_dim) float32 observations for weld ``state`` and robot ``prox``imity."""
+        n, m = self.n, self.m
         welding = state.robot_arc != FREE
         me = self._self
-        me[:, 0:2] = positions
-        me[:, 2:4] = velocities
+        me[:, 0:4] = prox.state
         me[:, 4] = welding
         me[:, 5] = np.where(welding, state.arc_progress[state.robot_arc], 0.0)
 
         # Arcs: endpoints relative to each robot, and status as three flags.
         arcs = self._arcs
-        arcs[..., 0:2] = prox.rel_start
-        arcs[..., 2:4] = prox.rel_end
+        arcs[..., 0:4] = prox.rel_fixed[:, : 2 * m].reshape(n, m, 4)
         arcs[..., 4] = state.arc_status == WELDED
         in_progress = state.arc_status == IN_PROGRESS
         mine = in_progress & (state.arc_robot == self._robot_index)
@@ -136,19 +139,14 @@ class LocalObserver:
         arcs[..., 6] = mine
 
         # Neighbours in fixed slots, masked beyond the sensing radius (visible flag 0, zeros).
-        if self.n > 1:
-            nb = self._neighbours
-            nb[..., 0] = 1.0
-            nb[..., 1:3] = prox.rel_neighbour
-            nb[..., 3:5] = velocities[self.others] - velocities[:, None, :]
-            nb[..., 5] = self._neighbour_radii
-            nb[prox.d_neighbour > self.sensing_radius_m] = 0.0
+        if n > 1:
+            self._neighbour_slots[..., 1:5] = prox.rel_neighbour
+            visible = prox.d_neighbour <= self.sensing_radius_m
+            np.multiply(self._neighbour_slots, visible[..., None], out=self._neighbours, casting="unsafe")
 
         # Obstacles in fixed slots, masked when their surface is beyond the sensing radius.
         if self.k:
-            ob = self._obstacles
-            ob[..., 0] = 1.0
-            ob[..., 1:3] = prox.rel_obstacle
-            ob[..., 3] = self.obstacle_radii
-            ob[prox.d_obstacle > self._obstacle_reach] = 0.0
+            self._obstacle_slots[..., 1:3] = prox.rel_fixed[:, 2 * m :]
+            visible = prox.d_obstacle <= self._obstacle_reach
+            np.multiply(self._obstacle_slots, visible[..., None], out=self._obstacles, casting="unsafe")
         return self._obs.copy()

@@ -125,7 +125,7 @@ class WeldingTask(base.Task):
         self.state = welding.WeldState.initial(self.n_robots, self.n_arcs)
         self.positions = positions.copy()
         self.velocities = np.zeros_like(positions)
-        self.proximity = self.observer.proximity(self.positions)
+        self.proximity = self.observer.proximity(self.positions, self.velocities)
         self.path_length_m = np.zeros(self.n_robots)
         self.obstacle_hit = np.zeros(self.n_robots, bool)
         self.robot_hit = np.zeros(self.n_robots, bool)
@@ -155,7 +155,7 @@ class WeldingTask(base.Task):
         lim = 1.0 - self.robot_radii[:, None]
         for _ in range(100):
             p = np.clip(self.robot_starts + self.random.uniform(-jitter, jitter, self.robot_starts.shape), -lim, lim)
-            prox = self.observer.proximity(p)
+            prox = self.observer.proximity(p, np.zeros_like(p))
             if not (
                 rewards.obstacle_contacts(prox.d_obstacle, self.robot_radii, self.obstacle_radii).any()
                 or rewards.robot_contacts(prox.d_neighbour, self.robot_radii, self.observer.others).any()
@@ -204,7 +204,7 @@ class WeldingTask(base.Task):
         self.path_length_m = self.path_length_m + np.hypot(step[:, 0], step[:, 1])
         self.positions = positions
         self.velocities = physics.robot_velocities()
-        self.proximity = prox = self.observer.proximity(positions)
+        self.proximity = prox = self.observer.proximity(positions, self.velocities)
 
         # Rewards, eqs. (2)-(5).
         self.obstacle_hit = rewards.obstacle_contacts(prox.d_obstacle, self.robot_radii, self.obstacle_radii)
@@ -231,7 +231,7 @@ class WeldingTask(base.Task):
     def get_observation(self, physics: WeldPhysics) -> collections.OrderedDict:
         s = self.state
         return collections.OrderedDict(
-            local=self.observer(self.positions, self.velocities, s, self.proximity),
+            local=self.observer(s, self.proximity),
             arc_status=s.arc_status.copy(),
             robot_arc=s.robot_arc.copy(),
             obstacle_collision=self.obstacle_hit.copy(),
