@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from weldcell.errors import OptionError
 from weldcell.planning.plan import Plan, inflated_obstacles
 from weldcell.scene import WORKSPACE_HALF_M, Scene

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from weldcell.planning.geometry import CircleArc, Path, Piece, Segment
+from weldcell.planning.geometry import Path, Piece, Segment
 
 CORNER_RAD = 1e-3
 """Direction change above which two pieces meet at a corner, where the robot must stop."""

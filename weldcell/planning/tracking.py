@@ -16,28 +16,33 @@ The plan is made at the first step of an episode from the true start state.
 The simulator captures an arc whenever a free robot passes within the
 capture radius of an unclaimed start, so events can differ from the plan (a
 path brushing another arc's start). When an arc is captured by a robot the
-plan did not give it to, the policy replans from the current state: free
-robots from where they are, welding robots from the end of their seam at the
-time they finish it, only the arcs still unwelded.
+plan did not give it to, or out of the planned order, the policy replans
+from the current state, for the arcs still unwelded: welding robots from the
+end of their seam at the time they finish it; moving robots from where they
+can stop, braking along their old path before they take the new one.
 
-Robots do not plan around each other; two rules keep them apart:
+Robots do not plan around each other; three rules keep them apart:
 
-- **Parked robots** (free, nothing left to weld) stand still; a robot whose
-  path passes within ``parked_clearance_m`` of one gets a detour, the
-  shortest path around the obstacles and the parked robots (grown by both
-  radii plus the planner's margin).
-- **Yielding.** A free robot predicts its own position along its path and
-  every higher-priority robot's (welding robots along their seam at weld
-  speed; robots with a lower index along their path at their speed) over its
-  stopping time plus ``yield_horizon_s``; if they would come closer than
-  ``yield_distance_m`` (plus both radii) while closing in, it brakes.
-  Priority is strict, so no two robots wait for each other.
+- **Yielding.** A free robot predicts its own motion along its path and that
+  of every higher-priority robot: welders ride their seam at weld speed;
+  robots with a lower index follow their path, speeding up and slowing down
+  as their profile says, and capture any unclaimed start they pass. If the
+  gap would fall below ``yield_distance_m`` (plus both radii) while closing
+  in, the robot stops on its path; if the other one would hit it even then (a
+  welder cannot stop), it steps aside, square to the other's motion, where
+  obstacles and walls leave room. Priority is strict, so no two robots wait
+  for each other.
+- **Parked robots** (free, nothing left to weld) are obstacles: a path that
+  runs within ``parked_clearance_m`` of one gets a detour, the shortest path
+  around the obstacles and the parked robots.
+- **Seams being welded** are obstacles too (disks every ``seam_spacing_m``
+  along the rest of the seam), when going round is quicker than waiting for
+  the welder to pass.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -168,9 +173,8 @@ class PlannerPolicy:
         if self.base_config is None:
             self.config = PlanConfig.for_task(task_cfg)
         else:
-            self.config = PlanConfig(
-                **{**self.base_config.__dict__, "weld_speed_mps": task_cfg.weld_speed_mps, "control_timestep_s": task_cfg.control_timestep_s}
-            )
+            # The env's weld speed and timestep win: the plan must describe this simulator.
+            self.config = replace(self.base_config, weld_speed_mps=task_cfg.weld_speed_mps, control_timestep_s=task_cfg.control_timestep_s)
         self.dt = task_cfg.control_timestep_s
         self.limits = self.config.limits.scaled(self.tracking.speed_scale)
         self.plan = None
@@ -186,6 +190,7 @@ class PlannerPolicy:
         self._fresh = True
         self.braking: list[_LegTracker | None] = [None] * n  # old path to brake along after a replan
         self._stopping: set[int] = set()
+        self._dodges: dict[int, tuple[int, np.ndarray]] = {}  # robot -> (robot it steps away from, direction)
 
     # --- planning -----------------------------------------------------------
 
@@ -436,9 +441,13 @@ class PlannerPolicy:
                     sides = [side, -side] if float(side @ offset) >= 0 else [-side, side]
                 else:
                     sides = [offset]
+                kept = self._dodges.get(i)
+                if kept is not None and kept[0] == j:
+                    sides.insert(0, kept[1])  # keep stepping the way we started: flip-flopping meets it
                 for away in sides:
                     norm = float(np.linalg.norm(away))
                     if norm > 1e-9 and self._room_to_step(i, away / norm):
+                        self._dodges[i] = (j, away / norm)
                         return away / norm * tr.yield_lookahead_mps
             return np.zeros(2)
         return None
@@ -479,7 +488,10 @@ class PlannerPolicy:
             else:
                 v_ref = tracker.reference_velocity(p, v, self.dt, self.tracking.lateral_gain)
             parked_here = tracker is None and self.braking[i] is None
+            dodging = self._dodges.get(i)
             instead = self._yield(i, welders_only=parked_here)
+            if dodging is not None and self._dodges.get(i) is dodging:
+                self._dodges.pop(i)  # no step aside this time: the next one may pick a fresh side
             # Braking or parked robots stop anyway; they only act on a step aside.
             if instead is not None and (tracker is not None and self.braking[i] is None or np.any(instead)):
                 if not np.any(instead) and tracker is not None:
