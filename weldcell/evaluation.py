@@ -52,6 +52,10 @@ class EpisodeResult:
     """Distance travelled by each robot, metres."""
     trajectory: np.ndarray | None = field(default=None, repr=False)
     """(steps + 1, n_robots, 2) positions in metres, when recorded."""
+    path_length_ratio: float | None = None
+    """Total path length / the reference planner's shortest plan from the same start (completed episodes)."""
+    makespan_ratio: float | None = None
+    """Makespan / the reference planner's fastest plan from the same start (completed episodes)."""
 
     @property
     def obstacle_collision(self) -> bool:
@@ -72,9 +76,20 @@ class EpisodeResult:
         return d
 
 
-def run_episode(env: Any, policy: Policy, seed: int | None = None, record_trajectory: bool = False) -> EpisodeResult:
-    """Roll ``policy`` out for one episode of the PettingZoo ``env``."""
+def run_episode(
+    env: Any, policy: Policy, seed: int | None = None, record_trajectory: bool = False, planner_ratios: bool = False
+) -> EpisodeResult:
+    """Roll ``policy`` out for one episode of the PettingZoo ``env``.
+
+    With ``planner_ratios`` the reference planner plans the same start state
+    and the result carries the path-length and makespan ratios to it.
+    """
     observations, infos = env.reset(seed=seed)
+    reference = None
+    if planner_ratios:
+        from weldcell.planning.metrics import reference_for_env
+
+        reference = reference_for_env(env)
     policy.reset(env)
     agents = list(env.possible_agents)
     returns = np.zeros(len(agents))
@@ -91,7 +106,7 @@ def run_episode(env: Any, policy: Policy, seed: int | None = None, record_trajec
         terminated = any(terminations.values())
         if positions is not None:
             positions.append(np.array(env.task.positions, float))
-    return EpisodeResult(
+    result = EpisodeResult(
         seed=seed,
         steps=steps,
         completed=terminated,
@@ -103,6 +118,12 @@ def run_episode(env: Any, policy: Policy, seed: int | None = None, record_trajec
         path_length_m=[float(infos[a]["path_length_m"]) for a in agents],
         trajectory=np.stack(positions) if positions is not None else None,
     )
+    if reference is not None:
+        from weldcell.planning.metrics import quality_ratios
+
+        ratios = quality_ratios(reference, result.path_length_m, result.makespan_steps, env.task.config.control_timestep_s)
+        result.path_length_ratio, result.makespan_ratio = ratios.path_length_ratio, ratios.makespan_ratio
+    return result
 
 
 def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = None) -> dict[str, Any]:
@@ -141,6 +162,12 @@ def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = 
         "return_per_robot": returns.mean(axis=0).tolist(),
         "return_mean": float(returns.sum(axis=1).mean()),
         "steps_mean": float(np.mean([e.steps for e in episodes])),
+        # Ratios to the reference planner (None unless evaluated with planner_ratios, or nothing completed).
+        **{
+            f"{name}_mean": (float(np.mean(values)) if values else None)
+            for name in ("path_length_ratio", "makespan_ratio")
+            for values in [[getattr(e, name) for e in episodes if getattr(e, name) is not None]]
+        },
     }
 
 
@@ -184,6 +211,7 @@ def evaluate(
     label: str = "",
     on_episode: Callable[[EpisodeResult], None] | None = None,
     stop_when: Callable[[list[EpisodeResult]], bool] | None = None,
+    planner_ratios: bool = False,
 ) -> Evaluation:
     """Run ``episodes`` rollouts with reset seeds ``seed, seed+1, ...`` and summarise them.
 
@@ -192,7 +220,7 @@ def evaluate(
     """
     results = []
     for k in range(episodes):
-        result = run_episode(env, policy, seed=seed + k, record_trajectory=record_trajectories)
+        result = run_episode(env, policy, seed=seed + k, record_trajectory=record_trajectories, planner_ratios=planner_ratios)
         results.append(result)
         if on_episode is not None:
             on_episode(result)
@@ -221,4 +249,40 @@ def format_metrics(metrics: dict[str, Any]) -> str:
         + f"  total {metrics['path_length_m_total']:.2f} m",
         f"mean return           {metrics['return_mean']:.2f}",
     ]
+    length, time = metrics.get("path_length_ratio_mean"), metrics.get("makespan_ratio_mean")
+    if length is not None or time is not None:
+        def fmt(x):
+            return "-" if x is None else f"{x:.3f}"
+
+        lines.append(f"vs planner            path length x{fmt(length)}   makespan x{fmt(time)}")
     return "\n".join(lines)
+
+
+COMPARISON_COLUMNS = (
+    ("completion", "completion_rate", "{:.0%}"),
+    ("obstacle-free", "obstacle_free_rate", "{:.0%}"),
+    ("robot contact", "robot_collision_rate", "{:.0%}"),
+    ("makespan (steps)", "makespan_steps_mean", "{:.1f}"),
+    ("path (m)", "path_length_m_total", "{:.2f}"),
+    ("path / planner", "path_length_ratio_mean", "{:.3f}"),
+    ("makespan / planner", "makespan_ratio_mean", "{:.3f}"),
+    ("return", "return_mean", "{:.1f}"),
+)
+
+
+def comparison_table(evaluations: Sequence[Evaluation], markdown: bool = False) -> str:
+    """Policies side by side (rows) over the same scene and seeds."""
+    header = ["policy"] + [name for name, _, _ in COMPARISON_COLUMNS]
+    rows = []
+    for ev in evaluations:
+        row = [ev.policy]
+        for _, key, fmt in COMPARISON_COLUMNS:
+            value = ev.metrics.get(key)
+            row.append("-" if value is None else fmt.format(value))
+        rows.append(row)
+    if markdown:
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+    widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
+    fmt_row = lambda r: "  ".join(str(x).rjust(w) if i else str(x).ljust(w) for i, (x, w) in enumerate(zip(r, widths)))  # noqa: E731
+    return "\n".join([fmt_row(header), fmt_row(["-" * w for w in widths])] + [fmt_row(r) for r in rows])

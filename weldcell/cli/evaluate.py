@@ -23,9 +23,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="evaluate a checkpoint (deterministic policy) or a scripted policy; print and write JSON",
         description="Evaluate a policy over N episodes: completion rate, collisions, makespan, path length, return.",
     )
-    which = parser.add_mutually_exclusive_group(required=True)
-    which.add_argument("--checkpoint", type=Path, metavar="C", help="a .pt checkpoint or a run folder (its best.pt)")
-    which.add_argument("--policy", metavar="NAME", help="a scripted policy instead: greedy, random, planner")
+    parser.add_argument("--checkpoint", type=Path, metavar="C", help="a .pt checkpoint or a run folder (its best.pt)")
+    parser.add_argument(
+        "--policy",
+        nargs="+",
+        metavar="NAME",
+        help="scripted policies: greedy, random, planner; several (and --checkpoint) are compared side by side",
+    )
+    parser.add_argument(
+        "--no-ratios",
+        action="store_true",
+        help="skip the reference planner (path-length and makespan ratios to its plan from each start)",
+    )
     parser.add_argument("--scene", default=None, help="scene name or MJCF file (default: the checkpoint's, else paper)")
     parser.add_argument("--episodes", type=int, default=100, metavar="N", help="evaluation episodes (default: 100)")
     parser.add_argument("--seed", type=int, default=0, help="episode k resets with seed SEED+k (default: 0)")
@@ -72,6 +81,7 @@ def run_evaluation(
     device: str = "auto",
     progress: bool = True,
     record_trajectories: bool = False,
+    planner_ratios: bool = False,
 ):
     """Evaluate a checkpoint or a scripted policy; returns the :class:`weldcell.evaluation.Evaluation`."""
     import weldcell
@@ -87,22 +97,56 @@ def run_evaluation(
 
     with tqdm(total=episodes, desc=f"evaluate {_stem(scene)}", unit="ep", disable=not progress, file=sys.stderr) as bar:
         evaluation = evaluate(
-            env, agent, episodes, seed=seed, label=label, record_trajectories=record_trajectories, on_episode=lambda _: bar.update(1)
+            env,
+            agent,
+            episodes,
+            seed=seed,
+            label=label,
+            record_trajectories=record_trajectories,
+            on_episode=lambda _: bar.update(1),
+            planner_ratios=planner_ratios,
         )
     evaluation.scene = scene
     return evaluation
 
 
 def run(args: argparse.Namespace) -> int:
-    from weldcell.evaluation import format_metrics
+    import json
 
+    from weldcell.evaluation import comparison_table, format_metrics
+
+    if args.checkpoint is None and not args.policy:
+        raise OptionError("give --checkpoint C and/or --policy NAME [NAME ...] (greedy, random, planner)")
     overrides = task_options_from_args(args, args._task_fields)
-    evaluation = run_evaluation(
-        args.checkpoint, args.policy, args.scene, args.episodes, args.seed, overrides, args.device, not args.no_progress
-    )
-    out = args.out or default_output(args.checkpoint, args.policy, evaluation.scene)
-    evaluation.write_json(out)
-    print(f"policy {evaluation.policy} on {evaluation.scene}")
-    print(format_metrics(evaluation.metrics))
+    jobs = ([(args.checkpoint, None)] if args.checkpoint is not None else []) + [(None, p) for p in args.policy or []]
+    scene, task = args.scene, dict(overrides)
+    if args.checkpoint is not None and scene is None:
+        _, _, saved_task, scene = load_any_policy(args.checkpoint, None, "cpu")
+        task = {**saved_task, **overrides}  # scripted policies run on the checkpoint's scene and task options
+    evaluations = []
+    for checkpoint, policy in jobs:
+        evaluation = run_evaluation(
+            checkpoint,
+            policy,
+            scene,
+            args.episodes,
+            args.seed,
+            overrides if checkpoint is not None else task,
+            args.device,
+            not args.no_progress,
+            planner_ratios=not args.no_ratios,
+        )
+        evaluations.append(evaluation)
+        print(f"policy {evaluation.policy} on {evaluation.scene}")
+        print(format_metrics(evaluation.metrics))
+    if len(evaluations) == 1:
+        out = args.out or default_output(args.checkpoint, (args.policy or [None])[0], evaluations[0].scene)
+        evaluations[0].write_json(out)
+    else:
+        print()
+        print(comparison_table(evaluations))
+        out = args.out or Path("runs") / "eval" / f"compare_{_stem(evaluations[0].scene)}.json"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps([e.to_dict() for e in evaluations], indent=2) + "\n")
     print(f"written to {out}")
     return 0
