@@ -51,6 +51,10 @@ class TrainConfig:
     """Rewards are multiplied by this before they enter the TD target (returns are logged unscaled)."""
     actor_action_l2: float = 0.0
     """Weight of a penalty on the actor's squared output, which keeps tanh out of saturation; 0 is off."""
+    target_noise_std: float = 0.0
+    """Target policy smoothing (as in TD3): std of Gaussian noise added to the target actions a'_k of line 12; 0 is off."""
+    target_noise_clip: float = 0.5
+    """The target-action noise is clipped to ±this before it is added (then the action to [-1, 1])."""
 
     # --- exploration ---
     noise_std_start: float = 1.0
@@ -102,6 +106,8 @@ class TrainConfig:
             "noise_std_end": self.noise_std_end >= 0.0,
             "noise_decay_episodes": self.noise_decay_episodes >= 0,
             "grad_clip_norm": self.grad_clip_norm >= 0.0,
+            "target_noise_std": self.target_noise_std >= 0.0,
+            "target_noise_clip": self.target_noise_clip >= 0.0,
             "actor_lr": self.actor_lr > 0.0,
             "critic_lr": self.critic_lr > 0.0,
             "eval_every_episodes": self.eval_every_episodes >= 0,

@@ -139,6 +139,10 @@ class MADDPG:
         m, s, n, d = next_obs.shape
         per_robot = next_obs.permute(2, 0, 1, 3).reshape(n, m * s, d)  # robot k's observations in row k
         actions = self.target_actors(per_robot).reshape(n, m, s, self.act_dim)
+        if self.config.target_noise_std > 0.0:  # target policy smoothing: Q' is not fooled by a sharp peak
+            clip = self.config.target_noise_clip
+            noise = (torch.randn_like(actions) * self.config.target_noise_std).clamp(-clip, clip)
+            actions = (actions + noise).clamp(-1.0, 1.0)
         return actions.permute(1, 2, 0, 3).flatten(2)
 
     def _own(self, t: torch.Tensor) -> torch.Tensor:

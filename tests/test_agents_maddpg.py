@@ -219,3 +219,15 @@ def test_device_auto_is_cpu_without_cuda():
         assert resolve_device("auto") == torch.device("cpu")
         with pytest.raises(OptionError, match="CUDA is not available"):
             resolve_device("cuda")
+
+
+def test_target_policy_smoothing_perturbs_within_the_clip():
+    torch.manual_seed(0)
+    plain = MADDPG(2, 3, 2, SMALL)
+    smooth = MADDPG(2, 3, 2, dataclasses.replace(SMALL, target_noise_std=0.5, target_noise_clip=0.1))
+    smooth.target_actors.load_state_dict(plain.target_actors.state_dict())
+    next_obs = plain._stack(_batch(size=64)).next_obs
+    a, b = plain.target_actions(next_obs), smooth.target_actions(next_obs)
+    diff = (b - a).abs()
+    assert diff.max() <= 0.1 + 1e-6 and diff.mean() > 0.05  # std 0.5 clipped to ±0.1: mostly at the clip
+    assert b.abs().max() <= 1.0
