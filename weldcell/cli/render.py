@@ -21,7 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "is drawn as a trail."
         ),
     )
-    parser.add_argument("--scene", default="paper", help="bundled scene name or MJCF path (default: %(default)s)")
+    parser.add_argument("--scene", default=None, help="bundled scene name or MJCF path (default: the checkpoint's, else paper)")
     parser.add_argument(
         "--policy",
         choices=_POLICIES,
@@ -38,22 +38,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--max-steps", type=int, default=None, help="stop after this many control steps (default: the episode)")
     parser.add_argument("--hold", type=float, default=1.0, help="seconds to hold the final frame (default: %(default)s)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.set_defaults(func=run)
+    from weldcell.cli.train import add_task_flags
+
+    parser.set_defaults(func=run, _task_fields=add_task_flags(parser, note="default: the checkpoint's, else"))
 
 
 def _policy(args: argparse.Namespace):
-    if args.checkpoint is not None:
-        if args.policy is not None:
-            raise OptionError(f"--policy {args.policy} and --checkpoint {args.checkpoint}: give one of the two")
-        try:
-            from agents import load_policy
-        except ImportError as exc:
-            raise OptionError(f"--checkpoint needs the agents package, which does not import ({exc}); reinstall weldcell") from None
-        return load_policy(args.checkpoint, device=args.device), f"checkpoint {args.checkpoint}"
-    from weldcell.policies import make_policy
+    """(policy, label, scene, task options): a checkpoint brings its scene and task options."""
+    from weldcell.cli.evaluate import load_any_policy
+    from weldcell.cli.train import task_options_from_args
 
-    name = args.policy or "greedy"
-    return make_policy(name, seed=args.seed), f"{name} policy"
+    if args.checkpoint is not None and args.policy is not None:
+        raise OptionError(f"--policy {args.policy} and --checkpoint {args.checkpoint}: give one of the two")
+    name = None if args.checkpoint is not None else args.policy or "greedy"
+    policy, label, task, scene = load_any_policy(args.checkpoint, name, args.device, args.seed)
+    task.update(task_options_from_args(args, args._task_fields))
+    label = f"checkpoint {label}" if args.checkpoint is not None else f"{label} policy"
+    return policy, label, args.scene or scene, task
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,8 +66,8 @@ def run(args: argparse.Namespace) -> int:
     check_video_path(args.out, args.width, args.height)
     if not args.fps > 0:
         raise OptionError(f"--fps {args.fps}: frames per second must be positive")
-    policy, label = _policy(args)
-    env = weldcell.parallel_env(scene=args.scene)
+    policy, label, scene, task = _policy(args)
+    env = weldcell.parallel_env(scene=scene, **task)
     total = env.task.config.time_limit_steps if args.max_steps is None else min(args.max_steps, env.task.config.time_limit_steps)
     print(f"weldcell render: {label} on {env.scene.label}, GL backend {backend()}, {args.width}x{args.height} at {args.fps:g} fps")
     bar = None
