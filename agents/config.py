@@ -55,6 +55,10 @@ class TrainConfig:
     """Target policy smoothing (as in TD3): std of Gaussian noise added to the target actions a'_k of line 12; 0 is off."""
     target_noise_clip: float = 0.5
     """The target-action noise is clipped to ±this before it is added (then the action to [-1, 1])."""
+    twin_critics: bool = False
+    """Clipped double-Q (as in TD3): two critics per robot, the TD target uses the smaller target value."""
+    policy_delay: int = 1
+    """Update the actors and the targets once every this many critic updates (TD3 uses 2)."""
 
     # --- exploration ---
     noise_std_start: float = 1.0
@@ -99,6 +103,7 @@ class TrainConfig:
             "batch_size": self.batch_size >= 1,
             "update_every_steps": self.update_every_steps >= 1,
             "updates_per_round": self.updates_per_round >= 1,
+            "policy_delay": self.policy_delay >= 1,
             "buffer_size": self.buffer_size >= self.batch_size,
             "episodes": self.episodes >= 0,
             "warmup_episodes": self.warmup_episodes >= 0,
@@ -145,28 +150,38 @@ class TrainConfig:
 # every 100 steps, gradient-norm clip 0.5).
 PAPER = TrainConfig()
 
-# Chosen to learn the paper scene within minutes on 2 CPU cores; each line says why.
+# Chosen to learn the paper scene within minutes on 2 CPU cores; each line says
+# why (docs/learner.md has the measurements behind them).
 FAST = dataclasses.replace(
     PAPER,
-    # A smaller batch makes each update ~4x cheaper; with more frequent updates
-    # the learner sees every transition several times sooner.
-    batch_size=256,
-    # One round every 4 steps (instead of 100) turns 50k env steps into ~12k updates.
-    update_every_steps=4,
+    # Small batches, often: an update of batch 128 every 2 steps costs about as
+    # much per env step as batch 256 every 4, but gives twice the gradient steps,
+    # and learned faster in our runs. (The paper's one round per 100 steps would
+    # give 500 updates in 50k steps.)
+    batch_size=128,
+    update_every_steps=2,
     # One shared minibatch per round: 1/N of the sampling and target-action cost.
     sample_per_agent=False,
+    # TD3's target policy smoothing: Q' is evaluated at slightly perturbed target
+    # actions, so the actors cannot exploit a sharp, wrong peak of the critic;
+    # this cut the checkpoint-to-checkpoint swings of the evaluation.
+    target_noise_std=0.2,
+    target_noise_clip=0.5,
     # N(0,1) noise on a [-1,1] force swamps the policy; start at 0.5 and decay
-    # linearly to 0.05 so late episodes look like the deterministic evaluation.
+    # linearly to 0.05 by episode 300, so the last third of the run looks like
+    # the deterministic evaluation.
     noise_std_start=0.5,
     noise_std_end=0.05,
-    noise_decay_episodes=600,
-    # 10 warm-up episodes (2,000 transitions) are enough to fill a 256 batch many times over.
+    noise_decay_episodes=300,
+    # 10 warm-up episodes (2,000 transitions) are enough to fill a batch many times over.
     warmup_episodes=10,
     # A smaller buffer keeps the data fresh for a fast-changing policy and the checkpoint small.
     buffer_size=50_000,
     episodes=400,
-    eval_every_episodes=10,
-    eval_episodes=10,
+    # The evaluation score swings from one checkpoint to the next: look often,
+    # on enough episodes (a poor checkpoint's evaluation stops early).
+    eval_every_episodes=5,
+    eval_episodes=30,
     checkpoint_every_episodes=10,
 )
 

@@ -77,7 +77,8 @@ class MADDPG:
         self.device = torch.device(device)
         n = n_agents
         self.actors = Actors(n, obs_dim, act_dim, config.actor_hidden).to(self.device)
-        self.critics = Critics(n, n * obs_dim, n * act_dim, config.critic_hidden).to(self.device)
+        heads = 2 if config.twin_critics else 1
+        self.critics = Critics(n, n * obs_dim, n * act_dim, config.critic_hidden, heads).to(self.device)
         self.target_actors = copy.deepcopy(self.actors).requires_grad_(False)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.actor_optim = torch.optim.Adam(self.actors.parameters(), lr=config.actor_lr)
@@ -104,21 +105,25 @@ class MADDPG:
         batch = self._stack(batches)
         critic_loss = self.critic_losses(batch)  # lines 12-13
         self._step(self.critic_optim, self.critics, critic_loss)
-        actor_loss = self.actor_losses(batch)  # lines 14-15
-        self._step(self.actor_optim, self.actors, actor_loss)
-        soft_update(self.target_actors, self.actors, self.config.tau)  # line 17
-        soft_update(self.target_critics, self.critics, self.config.tau)
         self.updates += 1
-        return {"critic_loss": critic_loss.mean().item(), "actor_loss": actor_loss.mean().item()}
+        losses = {"critic_loss": critic_loss.mean().item()}
+        if self.updates % self.config.policy_delay == 0:
+            actor_loss = self.actor_losses(batch)  # lines 14-15
+            self._step(self.actor_optim, self.actors, actor_loss)
+            soft_update(self.target_actors, self.actors, self.config.tau)  # line 17
+            soft_update(self.target_critics, self.critics, self.config.tau)
+            losses["actor_loss"] = actor_loss.mean().item()
+        return losses
 
     def critic_losses(self, b: Batch) -> torch.Tensor:
         """L(θ_i) = mean_j (y^j - Q_i(x^j, a^j))² for every robot i -> (N,) (lines 12-13)."""
         with torch.no_grad():
-            next_q = self.target_critics(b.next_obs.flatten(2), self.target_actions(b.next_obs))
+            # With twin critics the smaller of the two target values (clipped double-Q).
+            next_q = self.target_critics(b.next_obs.flatten(2), self.target_actions(b.next_obs)).min(dim=0).values
             rewards = self.config.reward_scale * self._own(b.rewards)
             y = td_target(rewards, next_q, b.terminated.expand(self.n_agents, -1), self.config.gamma)
-        q = self.critics(b.obs.flatten(2), b.actions.flatten(2))
-        return (y - q).pow(2).mean(dim=1)
+        q = self.critics(b.obs.flatten(2), b.actions.flatten(2))  # (heads, N, S)
+        return (y - q).pow(2).mean(dim=2).sum(dim=0)
 
     def actor_losses(self, b: Batch) -> torch.Tensor:
         """-mean_j Q_i(x^j, a_1^j..μ_i(o_i^j)..a_N^j) for every robot i -> (N,) (lines 14-15).
@@ -128,7 +133,7 @@ class MADDPG:
         """
         pre = self.actors.pre_activation(self._own(b.obs))  # (N, S, act_dim)
         actions = torch.where(self._own_slot, torch.tanh(pre).unsqueeze(2), b.actions)  # (N, S, N, act_dim)
-        loss = -self.critics(b.obs.flatten(2), actions.flatten(2)).mean(dim=1)
+        loss = -self.critics(b.obs.flatten(2), actions.flatten(2))[0].mean(dim=1)  # the first head
         if self.config.actor_action_l2 > 0.0:
             loss = loss + self.config.actor_action_l2 * pre.pow(2).mean(dim=(1, 2))
         return loss

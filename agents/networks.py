@@ -65,15 +65,20 @@ class Critics(nn.Module):
     """Q_1..Q_N over all observations x and all actions a (centralised training).
 
     ``joint_obs`` (M, B, N*obs_dim) and ``joint_act`` (M, B, N*act_dim) with M = N
-    (row i goes to Q_i) or M = 1 (every critic gets the same input) -> (N, B).
+    (row i goes to Q_i) or M = 1 (every critic gets the same input) -> (H, N, B),
+    H = ``n_heads`` independent critics per robot (1, or 2 for clipped double-Q).
     """
 
-    def __init__(self, n_agents: int, joint_obs_dim: int, joint_act_dim: int, hidden: Sequence[int] = (256, 128, 64)) -> None:
+    def __init__(
+        self, n_agents: int, joint_obs_dim: int, joint_act_dim: int, hidden: Sequence[int] = (256, 128, 64), n_heads: int = 1
+    ) -> None:
         super().__init__()
-        self.n_agents = n_agents
-        self.net = agent_mlp(n_agents, joint_obs_dim + joint_act_dim, hidden, 1)
+        self.n_agents, self.n_heads = n_agents, n_heads
+        self.net = agent_mlp(n_heads * n_agents, joint_obs_dim + joint_act_dim, hidden, 1)
 
     def forward(self, joint_obs: torch.Tensor, joint_act: torch.Tensor) -> torch.Tensor:
         m = max(joint_obs.shape[0], joint_act.shape[0])
         xa = torch.cat([joint_obs.expand(m, -1, -1), joint_act.expand(m, -1, -1)], dim=-1)
-        return self.net(xa.expand(self.n_agents, -1, -1)).squeeze(-1)
+        # Network h*N + i is head h of robot i.
+        xa = xa.expand(self.n_heads * self.n_agents, -1, -1) if m == 1 else xa.repeat(self.n_heads, 1, 1)
+        return self.net(xa).view(self.n_heads, self.n_agents, -1)

@@ -170,6 +170,8 @@ class Trainer:
         "completion_rate",
         "obstacle_free_rate",
         "robot_collision_rate",
+        "success_rate",
+        "robot_contact_free_rate",
         "clean_success_rate",
         "makespan_steps_mean",
         "path_length_m_total",
@@ -289,11 +291,11 @@ class Trainer:
         return metrics, improved
 
     def _cannot_beat_best(self, results: list) -> bool:
-        # The score's first key is the clean-success rate: once a checkpoint has
-        # more failures than the best one had, it cannot win, so stop evaluating it.
+        # The score's first key is the success rate: once a checkpoint has more
+        # failures than the best one had, it cannot win, so stop evaluating it.
         if self.best_score is None:
             return False
-        failures = sum(not r.clean_success for r in results)
+        failures = sum(not r.success for r in results)
         return failures > (1.0 - self.best_score[0]) * self.config.eval_episodes + 1e-9
 
     # --- the loop (Algorithm 1) -------------------------------------------------
@@ -356,7 +358,7 @@ class Trainer:
             "env_steps": self.env_steps,
             "updates": self.learner.updates,
             "critic_loss": float(np.mean([l["critic_loss"] for l in losses])) if losses else "",
-            "actor_loss": float(np.mean([l["actor_loss"] for l in losses])) if losses else "",
+            "actor_loss": float(np.mean([l["actor_loss"] for l in losses if "actor_loss" in l])) if any("actor_loss" in l for l in losses) else "",
         }
 
     def _sample(self):
@@ -413,12 +415,13 @@ class Trainer:
                 if due_eval:
                     metrics, improved = self.evaluate_now()
                     if metrics["episodes"] == cfg.eval_episodes:  # a cut-short evaluation is not comparable
-                        for key in ("completion_rate", "obstacle_free_rate", "clean_success_rate", "makespan_steps_censored_mean"):
+                        for key in ("completion_rate", "obstacle_free_rate", "success_rate", "robot_contact_free_rate", "makespan_steps_censored_mean"):
                             writer.add_scalar(f"eval/{key}", metrics[key], self.episode)
                     makespan = metrics["makespan_steps_mean"]
                     bar.write(
-                        f"eval @ {self.episode}: clean {metrics['clean_success_rate']:.0%}, completion "
-                        f"{metrics['completion_rate']:.0%}, obstacle-free {metrics['obstacle_free_rate']:.0%}, makespan "
+                        f"eval @ {self.episode}: success {metrics['success_rate']:.0%} (completion "
+                        f"{metrics['completion_rate']:.0%}, obstacle-free {metrics['obstacle_free_rate']:.0%}), "
+                        f"robot-contact-free {metrics['robot_contact_free_rate']:.0%}, makespan "
                         f"{'-' if makespan is None else f'{makespan:.1f}'} over {metrics['episodes']} episodes"
                         + ("  (best)" if improved else "")
                     )

@@ -74,11 +74,32 @@ def test_critic_loss_uses_the_flags_as_computed_by_hand():
     torch.testing.assert_close(losses, torch.tensor([1.0, 13.0]))
 
 
+def test_twin_critics_bootstrap_from_the_smaller_target():
+    learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, gamma=0.5, twin_critics=True))
+    _constant(learner.target_critics, [4.0, 4.0, 2.0, 6.0])  # head 0: (4, 4), head 1: (2, 6)
+    _constant(learner.critics, [0.0, 0.0, 1.0, 1.0])
+    batch = _batch()
+    batch.rewards.zero_()
+    losses = learner.critic_losses(learner._stack(batch))
+    # y = 0.5 * min(4, 2) = 1 for robot 0 and 0.5 * min(4, 6) = 2 for robot 1;
+    # each head is fitted to y: robot 0: (1-0)^2 + (1-1)^2 = 1; robot 1: (2-0)^2 + (2-1)^2 = 5.
+    torch.testing.assert_close(losses, torch.tensor([1.0, 5.0]))
+
+
+def test_policy_delay_updates_actors_every_other_step():
+    learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, policy_delay=2))
+    actors, targets = _params(learner.actors), _params(learner.target_critics)
+    first = learner.update(_batch(seed=1))
+    assert "actor_loss" not in first and _same(learner.actors, actors) and _same(learner.target_critics, targets)
+    second = learner.update(_batch(seed=2))
+    assert "actor_loss" in second and not _same(learner.actors, actors) and not _same(learner.target_critics, targets)
+
+
 def test_batched_networks_equal_separate_ones():
     # Row i of the stacked networks is robot i's own MLP: check it against plain matrix products.
     learner = MADDPG(3, 4, 2, SMALL)
     batch = learner._stack(_batch(n_agents=3, obs_dim=4))
-    q = learner.critics(batch.obs.flatten(2), batch.actions.flatten(2))
+    q = learner.critics(batch.obs.flatten(2), batch.actions.flatten(2))[0]
     first, last = learner.critics.net[0], learner.critics.net[-1]
     xa = torch.cat([batch.obs[0].flatten(1), batch.actions[0].flatten(1)], dim=1)
     for i in range(3):
@@ -223,7 +244,7 @@ def test_device_auto_is_cpu_without_cuda():
 
 def test_target_policy_smoothing_perturbs_within_the_clip():
     torch.manual_seed(0)
-    plain = MADDPG(2, 3, 2, SMALL)
+    plain = MADDPG(2, 3, 2, dataclasses.replace(SMALL, target_noise_std=0.0))
     smooth = MADDPG(2, 3, 2, dataclasses.replace(SMALL, target_noise_std=0.5, target_noise_clip=0.1))
     smooth.target_actors.load_state_dict(plain.target_actors.state_dict())
     next_obs = plain._stack(_batch(size=64)).next_obs

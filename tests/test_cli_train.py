@@ -136,3 +136,16 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path, scene):
     out = weldcell("train", "--out", str(run), "--resume", "--episodes", str(saved + 1), "--no-progress")
     assert f"resume: episode {saved}" in out.stdout
     assert [int(r["episode"]) for r in _rows(run / "metrics.csv")] == list(range(1, saved + 2))
+
+
+def test_pipeline_trains_evaluates_renders_and_plots(tmp_path, scene):
+    out = tmp_path / "pipe"
+    result = weldcell("pipeline", "--scene", str(scene), "--episodes", "2", "--out", str(out), "--eval-episodes-final", "2", *TINY)
+    config = json.loads((out / "config.json").read_text())
+    assert config["task"]["start_jitter_m"] == 0.05  # the pipeline's default jitter
+    for name in ("metrics.csv", "eval_best_scene.json", "eval_greedy_scene.json", "rewards.png", "trajectories_scene.png"):
+        assert (out / name).is_file(), name
+    greedy = json.loads((out / "eval_greedy_scene.json").read_text())
+    assert greedy["metrics"]["episodes"] == 2
+    assert "Everything is in" in result.stdout
+    assert (out / "rollout.mp4").is_file() or "video skipped" in result.stdout

@@ -79,6 +79,8 @@ def test_summary_of_four_episodes_by_hand():
     assert m["obstacle_collision_rate"] == 0.25 and m["obstacle_free_rate"] == 0.75
     assert m["robot_collision_rate"] == 0.5 and m["robot_contact_steps_mean"] == 0.75
     assert m["clean_success_rate"] == 0.25  # only the first welds everything without contact
+    assert m["success_rate"] == 0.5  # the first and the last: all welded, no obstacle touched
+    assert m["robot_contact_free_rate"] == 0.5
     assert m["makespan_steps_mean"] == 30.0  # (20 + 30 + 40) / 3, completed episodes only
     assert m["makespan_steps_censored_mean"] == 35.0  # (20 + 30 + 50 + 40) / 4
     assert m["path_length_m_per_robot"] == pytest.approx([(0.5 * 3 + 2.0) / 4, 3.0 / 4])
@@ -95,11 +97,14 @@ def test_no_completion_has_no_makespan():
     assert "makespan              -" in format_metrics(m)
 
 
-def test_score_orders_clean_success_then_completion_then_speed():
-    fast_dirty = summarize([_episode(makespan=10, obstacle=1)] * 2, 50)
+def test_score_orders_success_then_robot_contacts_then_speed():
+    fast_obstacle = summarize([_episode(makespan=10, obstacle=1)] * 2, 50)
+    incomplete = summarize([_episode(completed=False)] * 2, 50)
+    slow_touching = summarize([_episode(makespan=40, robot=1)] * 2, 50)
     slow_clean = summarize([_episode(makespan=40)] * 2, 50)
     fast_clean = summarize([_episode(makespan=20)] * 2, 50)
-    assert score(fast_clean) > score(slow_clean) > score(fast_dirty)
+    assert score(fast_clean) > score(slow_clean) > score(slow_touching) > score(fast_obstacle)
+    assert score(slow_touching) > score(incomplete)
 
 
 def test_evaluate_seeds_episodes_and_can_stop_early(env, tmp_path):

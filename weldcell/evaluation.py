@@ -66,6 +66,11 @@ class EpisodeResult:
         return self.robot_contact_steps > 0
 
     @property
+    def success(self) -> bool:
+        """Every arc welded and no obstacle touched (what the welding targets ask for)."""
+        return self.completed and not self.obstacle_collision
+
+    @property
     def clean_success(self) -> bool:
         """Every arc welded and no contact of any kind."""
         return self.completed and not self.obstacle_collision and not self.robot_collision
@@ -145,6 +150,7 @@ def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = 
     obstacle = np.array([e.obstacle_collision for e in episodes])
     robot = np.array([e.robot_collision for e in episodes])
     clean = np.array([e.clean_success for e in episodes])
+    success = np.array([e.success for e in episodes])
     return {
         "episodes": n,
         "completion_rate": float(completed.mean()),
@@ -153,6 +159,8 @@ def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = 
         "obstacle_free_rate": float((~obstacle).mean()),
         "robot_collision_rate": float(robot.mean()),
         "robot_contact_steps_mean": float(np.mean([e.robot_contact_steps for e in episodes])),
+        "success_rate": float(success.mean()),
+        "robot_contact_free_rate": float((~robot).mean()),
         "clean_success_rate": float(clean.mean()),
         "makespan_steps_mean": float(np.mean(makespans)) if makespans else None,
         "makespan_steps_std": float(np.std(makespans)) if makespans else None,
@@ -172,8 +180,13 @@ def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = 
 
 
 def score(metrics: dict[str, Any]) -> tuple[float, float, float]:
-    """Order of merit used to pick the best checkpoint: clean successes, then completions, then speed."""
-    return (metrics["clean_success_rate"], metrics["completion_rate"], -metrics["makespan_steps_censored_mean"])
+    """Order of merit used to pick the best checkpoint, compared key by key.
+
+    1. the success rate (every arc welded, no obstacle touched);
+    2. the fraction of episodes without robot-robot contact;
+    3. minus the mean makespan (an incomplete episode counts as the time limit).
+    """
+    return (metrics["success_rate"], metrics["robot_contact_free_rate"], -metrics["makespan_steps_censored_mean"])
 
 
 @dataclass
