@@ -67,6 +67,8 @@ class TrainConfig:
     """Standard deviation reached after noise_decay_episodes (linear decay), then held."""
     noise_decay_episodes: int = 0
     """Episodes over which the noise decays linearly from start to end; 0 keeps it at start."""
+    noise_correlation: float = 0.0
+    """Step-to-step correlation ρ of the noise (AR(1), same N(0, σ²) marginal); 0 is the paper's white noise."""
     warmup_episodes: int = 30
     """Episodes collected before the first update ("episodes before training starts")."""
     warmup_random_actions: bool = False
@@ -110,6 +112,7 @@ class TrainConfig:
             "noise_std_start": self.noise_std_start >= 0.0,
             "noise_std_end": self.noise_std_end >= 0.0,
             "noise_decay_episodes": self.noise_decay_episodes >= 0,
+            "noise_correlation": 0.0 <= self.noise_correlation < 1.0,
             "grad_clip_norm": self.grad_clip_norm >= 0.0,
             "target_noise_std": self.target_noise_std >= 0.0,
             "target_noise_clip": self.target_noise_clip >= 0.0,

@@ -118,7 +118,9 @@ class Trainer:
         seeds = np.random.SeedSequence(config.seed).spawn(2)
         self.learner = MADDPG(n, self.obs_dim, self.act_dim, config, self.device)
         self.buffer = ReplayBuffer(config.buffer_size, n, self.obs_dim, self.act_dim, seed=seeds[0])
-        self.noise = GaussianNoise(config.noise_std_start, config.noise_std_end, config.noise_decay_episodes, seed=seeds[1])
+        self.noise = GaussianNoise(
+            config.noise_std_start, config.noise_std_end, config.noise_decay_episodes, seed=seeds[1], correlation=config.noise_correlation
+        )
         self.episode = 0
         """Episodes completed."""
         self.env_steps = 0
@@ -307,6 +309,7 @@ class Trainer:
         """
         cfg = self.config
         episode = self.episode
+        self.noise.reset()  # line 2
         observations, _ = self.env.reset(seed=_episode_seed(cfg.seed, episode))  # line 3
         obs = np.stack([observations[a] for a in self.agents])
         n = len(self.agents)

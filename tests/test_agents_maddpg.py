@@ -252,3 +252,16 @@ def test_target_policy_smoothing_perturbs_within_the_clip():
     diff = (b - a).abs()
     assert diff.max() <= 0.1 + 1e-6 and diff.mean() > 0.05  # std 0.5 clipped to ±0.1: mostly at the clip
     assert b.abs().max() <= 1.0
+
+
+def test_correlated_noise_keeps_the_std_and_has_the_lag_one_correlation():
+    noise = GaussianNoise(0.4, 0.4, 0, seed=2, correlation=0.8)
+    samples = np.stack([noise(np.zeros(2, np.float32), 0) for _ in range(20000)])  # one long episode
+    assert samples.std() == pytest.approx(0.4, rel=0.05)
+    lag1 = np.corrcoef(samples[:-1, 0], samples[1:, 0])[0, 1]
+    assert lag1 == pytest.approx(0.8, abs=0.03)
+    white = GaussianNoise(0.4, 0.4, 0, seed=2)
+    w = np.stack([white(np.zeros(2, np.float32), 0) for _ in range(20000)])
+    assert abs(np.corrcoef(w[:-1, 0], w[1:, 0])[0, 1]) < 0.03
+    noise.reset()
+    assert noise.state is None  # line 2: a fresh process each episode

@@ -74,6 +74,10 @@ def test_train_evaluate_render_smoke(tmp_path, scene):
     assert all(e["steps"] <= 40 for e in data["episodes"])
     assert set(data["metrics"]) >= {"completion_rate", "arcs_welded_mean", "obstacle_collision_rate", "robot_collision_rate", "makespan_steps_mean", "path_length_m_per_robot", "path_length_m_total", "return_mean"}
 
+    png = tmp_path / "rewards.png"
+    weldcell("plot", "rewards", str(run), str(run), "--labels", "a,b", "--out", str(png))
+    assert png.stat().st_size > 1000
+
     video = tmp_path / "policy.mp4"
     out = weldcell("render", "--checkpoint", str(run), "--scene", str(scene), "--out", str(video), "--max-steps", "5", "--no-progress", check=False)
     if out.returncode == 2 and "install" in out.stderr:  # no OpenGL library on this machine

@@ -124,3 +124,15 @@ def test_greedy_and_random_run_through_the_same_code(env):
     random = evaluate(env, make_policy("random", seed=0), episodes=1).metrics
     # Both robots start on their arcs, so any policy completes, with the same makespan.
     assert greedy["makespan_steps_mean"] == random["makespan_steps_mean"] == 20.0
+
+
+def test_reward_curve_is_a_5_episode_mean_then_savitzky_golay():
+    from weldcell.plotting import block_mean, savgol_smooth
+
+    x, means = block_mean(np.arange(12, dtype=float), block=5)  # the partial tail block (10, 11) is dropped
+    np.testing.assert_array_equal(x, [5.0, 10.0])
+    np.testing.assert_array_equal(means, [2.0, 7.0])
+    # A cubic Savitzky-Golay filter reproduces a cubic exactly, and shrinks its window for short series.
+    t = np.linspace(-1, 1, 30)
+    np.testing.assert_allclose(savgol_smooth(t**3 - t, window=21), t**3 - t, atol=1e-9)
+    np.testing.assert_allclose(savgol_smooth(np.array([1.0, 5.0, 2.0]), window=21), [1.0, 5.0, 2.0])
