@@ -49,6 +49,8 @@ class TrainConfig:
     """Clip each network's gradient to this global L2 norm before the Adam step; 0 turns clipping off."""
     reward_scale: float = 1.0
     """Rewards are multiplied by this before they enter the TD target (returns are logged unscaled)."""
+    shared_reward: bool = False
+    """Every critic learns the mean of all robots' rewards (a team reward) instead of its own r_i (line 12)."""
     actor_action_l2: float = 0.0
     """Weight of a penalty on the actor's squared output, which keeps tanh out of saturation; 0 is off."""
     target_noise_std: float = 0.0

@@ -120,7 +120,9 @@ class MADDPG:
         with torch.no_grad():
             # With twin critics the smaller of the two target values (clipped double-Q).
             next_q = self.target_critics(b.next_obs.flatten(2), self.target_actions(b.next_obs)).min(dim=0).values
-            rewards = self.config.reward_scale * self._own(b.rewards)
+            # r_i of robot i's own minibatch, or the team's mean reward for every critic.
+            rewards = b.rewards.mean(dim=2).expand(self.n_agents, -1) if self.config.shared_reward else self._own(b.rewards)
+            rewards = self.config.reward_scale * rewards
             y = td_target(rewards, next_q, b.terminated.expand(self.n_agents, -1), self.config.gamma)
         q = self.critics(b.obs.flatten(2), b.actions.flatten(2))  # (heads, N, S)
         return (y - q).pow(2).mean(dim=2).sum(dim=0)

@@ -74,6 +74,18 @@ def test_critic_loss_uses_the_flags_as_computed_by_hand():
     torch.testing.assert_close(losses, torch.tensor([1.0, 13.0]))
 
 
+def test_shared_reward_gives_every_critic_the_team_mean():
+    learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, gamma=0.5, shared_reward=True))
+    _constant(learner.target_critics, [2.0, 2.0])
+    _constant(learner.critics, [0.0, 1.0])
+    batch = _batch()
+    batch.rewards[:, 0], batch.rewards[:, 1] = 1.0, 3.0  # team mean 2
+    batch.terminated.zero_()
+    losses = learner.critic_losses(learner._stack(batch))
+    # y = 2 + 0.5 * 2 = 3 for both robots: (3 - 0)^2 = 9 and (3 - 1)^2 = 4.
+    torch.testing.assert_close(losses, torch.tensor([9.0, 4.0]))
+
+
 def test_twin_critics_bootstrap_from_the_smaller_target():
     learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, gamma=0.5, twin_critics=True))
     _constant(learner.target_critics, [4.0, 4.0, 2.0, 6.0])  # head 0: (4, 4), head 1: (2, 6)

@@ -44,6 +44,15 @@ def scene(write_scene) -> Path:
     return write_scene(cell_xml(TWO_ROBOTS, TWO_ARCS))
 
 
+def cli(capsys, *args: str) -> tuple[int, str, str]:
+    """``weldcell ARGS`` in this process (cheaper than a subprocess): (exit code, stdout, stderr)."""
+    from weldcell.cli import main
+
+    code = main(list(args))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
 def _rows(path: Path) -> list[dict]:
     with path.open(newline="") as f:
         return list(csv.DictReader(f))
@@ -86,33 +95,34 @@ def test_train_evaluate_render_smoke(tmp_path, scene):
     assert video.stat().st_size > 1000
 
 
-def test_greedy_goes_through_the_same_evaluation(tmp_path, scene):
+def test_greedy_goes_through_the_same_evaluation(tmp_path, scene, capsys):
     out_json = tmp_path / "greedy.json"
-    weldcell("evaluate", "--policy", "greedy", "--scene", str(scene), "--episodes", "2", "--out", str(out_json), "--no-progress")
+    code, _, _ = cli(capsys, "evaluate", "--policy", "greedy", "--scene", str(scene), "--episodes", "2", "--out", str(out_json), "--no-progress", "--no-ratios")
+    assert code == 0
     metrics = json.loads(out_json.read_text())["metrics"]
     # Two free robots each drive 0.5 m to their own arc and weld it: every episode completes, untouched.
     assert metrics["completion_rate"] == 1.0 and metrics["obstacle_collision_rate"] == 0.0
     assert metrics["arcs_welded_mean"] == 2.0
 
 
-def test_resume_continues_the_episode_count_and_refuses_new_options(tmp_path, scene):
+def test_resume_continues_the_episode_count_and_refuses_new_options(tmp_path, scene, capsys):
     run = tmp_path / "run"
-    weldcell("train", "--scene", str(scene), "--episodes", "2", "--out", str(run), *TINY)
-    out = weldcell("train", "--out", str(run), "--resume", "--episodes", "4", "--no-progress")
-    assert "replay buffer restored" in out.stdout
+    assert cli(capsys, "train", "--scene", str(scene), "--episodes", "2", "--out", str(run), *TINY)[0] == 0
+    code, out, _ = cli(capsys, "train", "--out", str(run), "--resume", "--episodes", "4", "--no-progress")
+    assert code == 0 and "replay buffer restored" in out
     assert [int(r["episode"]) for r in _rows(run / "metrics.csv")] == [1, 2, 3, 4]
-    refused = weldcell("train", "--out", str(run), "--resume", "--batch-size", "64", check=False)
-    assert refused.returncode == 2 and "--batch-size" in refused.stderr and "Traceback" not in refused.stderr
-    again = weldcell("train", "--scene", str(scene), "--out", str(run), "--episodes", "1", check=False)
-    assert again.returncode == 2 and "--resume" in again.stderr
+    code, _, err = cli(capsys, "train", "--out", str(run), "--resume", "--batch-size", "64")
+    assert code == 2 and "--batch-size" in err and err.count("\n") == 1
+    code, _, err = cli(capsys, "train", "--scene", str(scene), "--out", str(run), "--episodes", "1")
+    assert code == 2 and "--resume" in err
 
 
-def test_unreadable_checkpoint_is_one_line(tmp_path):
+def test_unreadable_checkpoint_is_one_line(tmp_path, capsys):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"\x00garbage")
-    out = weldcell("evaluate", "--checkpoint", str(bad), "--episodes", "1", check=False)
-    assert out.returncode == 2
-    assert out.stderr.strip().count("\n") == 0 and str(bad) in out.stderr and "Traceback" not in out.stderr
+    code, _, err = cli(capsys, "evaluate", "--checkpoint", str(bad), "--episodes", "1")
+    assert code == 2
+    assert err.strip().count("\n") == 0 and str(bad) in err and "Traceback" not in err
 
 
 def test_ctrl_c_saves_and_exits_cleanly(tmp_path, scene):
@@ -142,14 +152,15 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path, scene):
     assert [int(r["episode"]) for r in _rows(run / "metrics.csv")] == list(range(1, saved + 2))
 
 
-def test_pipeline_trains_evaluates_renders_and_plots(tmp_path, scene):
+def test_pipeline_trains_evaluates_renders_and_plots(tmp_path, scene, capsys):
     out = tmp_path / "pipe"
-    result = weldcell("pipeline", "--scene", str(scene), "--episodes", "2", "--out", str(out), "--eval-episodes-final", "2", *TINY)
+    code, stdout, _ = cli(capsys, "pipeline", "--scene", str(scene), "--episodes", "2", "--out", str(out), "--eval-episodes-final", "2", *TINY)
+    assert code == 0
     config = json.loads((out / "config.json").read_text())
     assert config["task"]["start_jitter_m"] == 0.05  # the pipeline's default jitter
     for name in ("metrics.csv", "eval_best_scene.json", "eval_greedy_scene.json", "rewards.png", "trajectories_scene.png"):
         assert (out / name).is_file(), name
     greedy = json.loads((out / "eval_greedy_scene.json").read_text())
     assert greedy["metrics"]["episodes"] == 2
-    assert "Everything is in" in result.stdout
-    assert (out / "rollout.mp4").is_file() or "video skipped" in result.stdout
+    assert "Everything is in" in stdout
+    assert (out / "rollout.mp4").is_file() or "video skipped" in stdout
