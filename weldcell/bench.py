@@ -108,11 +108,8 @@ def _uniform(rng: np.random.Generator, low: Any, high: Any, shape: tuple[int, ..
     return [rng.uniform(low, high) for _ in range(n)]
 
 
-def dm_env_case(scene: str, seed: int) -> Case:
-    """weldcell's dm_env environment, random actions."""
-    import weldcell
-
-    env = weldcell.load(scene)
+def _dm_env_runner(env, seed: int):
+    """A step loop over any dm_env environment with pre-drawn random actions (resets included)."""
     spec = env.action_spec()
     actions = _uniform(np.random.default_rng(seed), spec.minimum, spec.maximum, spec.shape, ACTION_POOL)
     env.reset()
@@ -127,7 +124,14 @@ def dm_env_case(scene: str, seed: int) -> Case:
             i += 1
         state["i"] = i
 
-    return Case("weldcell dm_env (weldcell.load)", run, "weldcell", f"{scene}, random actions")
+    return run
+
+
+def dm_env_case(scene: str, seed: int) -> Case:
+    """weldcell's dm_env environment, random actions."""
+    import weldcell
+
+    return Case("weldcell dm_env (weldcell.load)", _dm_env_runner(weldcell.load(scene), seed), "weldcell", f"{scene}, random actions")
 
 
 def _parallel_actions(env: Any, seed: int) -> list[dict[str, np.ndarray]]:
@@ -203,20 +207,7 @@ def point_mass_case(seed: int) -> Case:
     from dm_control import suite
 
     env = suite.load("point_mass", "easy", task_kwargs={"random": seed})
-    spec = env.action_spec()
-    actions = _uniform(np.random.default_rng(seed), spec.minimum, spec.maximum, spec.shape, ACTION_POOL)
-    env.reset()
-    state = {"i": 0}
-
-    def run(n: int) -> None:
-        i = state["i"]
-        step, reset = env.step, env.reset
-        for _ in range(n):
-            if step(actions[i % ACTION_POOL]).last():
-                reset()
-            i += 1
-        state["i"] = i
-
+    run = _dm_env_runner(env, seed)
     return Case("dm_control point_mass/easy", run, "peer", f"{substeps_of(env)} substep(s) per control step")
 
 
