@@ -89,12 +89,7 @@ def plot_reward_curves(
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def plot_trajectories(
@@ -137,6 +132,12 @@ def plot_trajectories(
     ax.set_title(title or scene.label, fontsize=9)
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.2)
+    return _save(fig, out)
+
+
+def _save(fig, out) -> Path:
+    """Lay out, write (creating the folder) and close a figure; returns the path."""
+    plt = _pyplot()
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
