@@ -97,14 +97,14 @@ def test_no_completion_has_no_makespan():
     assert "makespan              -" in format_metrics(m)
 
 
-def test_score_orders_success_then_speed_then_robot_contacts():
+def test_score_orders_success_then_robot_contacts_then_speed():
     fast_obstacle = summarize([_episode(makespan=10, obstacle=1)] * 2, 50)
     incomplete = summarize([_episode(completed=False)] * 2, 50)
     slow_touching = summarize([_episode(makespan=40, robot=1)] * 2, 50)
     slow_clean = summarize([_episode(makespan=40)] * 2, 50)
     fast_touching = summarize([_episode(makespan=20, robot=1)] * 2, 50)
     fast_clean = summarize([_episode(makespan=20)] * 2, 50)
-    assert score(fast_clean) > score(fast_touching) > score(slow_clean) > score(slow_touching) > score(fast_obstacle)
+    assert score(fast_clean) > score(slow_clean) > score(fast_touching) > score(slow_touching) > score(fast_obstacle)
     assert score(slow_touching) > score(incomplete)
 
 

@@ -182,11 +182,12 @@ def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = 
 def score(metrics: dict[str, Any]) -> tuple[float, float, float]:
     """Order of merit used to pick the best checkpoint, compared key by key.
 
-    1. the success rate (every arc welded, no obstacle touched);
-    2. minus the mean makespan (an incomplete episode counts as the time limit);
-    3. the fraction of episodes without robot-robot contact (a tie-break).
+    1. the success rate (every arc welded, no obstacle touched): the welding targets;
+    2. the fraction of episodes without robot-robot contact: a policy that never
+       collides is preferred to a slightly faster one that sometimes does;
+    3. minus the mean makespan (an incomplete episode counts as the time limit).
     """
-    return (metrics["success_rate"], -metrics["makespan_steps_censored_mean"], metrics["robot_contact_free_rate"])
+    return (metrics["success_rate"], metrics["robot_contact_free_rate"], -metrics["makespan_steps_censored_mean"])
 
 
 @dataclass
