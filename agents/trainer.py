@@ -75,6 +75,11 @@ def task_options_dict(task: TaskConfig) -> dict[str, Any]:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(task).items()}
 
 
+def _mean_of(losses: list[dict[str, float]], key: str) -> float | str:
+    values = [l[key] for l in losses if key in l]
+    return float(np.mean(values)) if values else ""  # empty cell: no update this episode
+
+
 def _episode_seed(seed: int, episode: int) -> int:
     # Independent of the number of episodes before a resume: episode k always gets the same jitter.
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
@@ -360,8 +365,8 @@ class Trainer:
             "noise_std": self.noise.std(episode),
             "env_steps": self.env_steps,
             "updates": self.learner.updates,
-            "critic_loss": float(np.mean([l["critic_loss"] for l in losses])) if losses else "",
-            "actor_loss": float(np.mean([l["actor_loss"] for l in losses if "actor_loss" in l])) if any("actor_loss" in l for l in losses) else "",
+            "critic_loss": _mean_of(losses, "critic_loss"),
+            "actor_loss": _mean_of(losses, "actor_loss"),  # absent in updates skipped by policy_delay
         }
 
     def _sample(self):
@@ -404,9 +409,9 @@ class Trainer:
                 self.episode += 1
                 for key in ("return_total", "arcs_welded", "obstacle_contact_steps", "robot_contact_steps", "steps", "path_length_m_total", "noise_std"):
                     writer.add_scalar(f"episode/{key}", row[key], self.episode)
-                if row["critic_loss"] != "":
-                    writer.add_scalar("loss/critic", row["critic_loss"], self.episode)
-                    writer.add_scalar("loss/actor", row["actor_loss"], self.episode)
+                for key in ("critic_loss", "actor_loss"):
+                    if row[key] != "":
+                        writer.add_scalar(f"loss/{key.removesuffix('_loss')}", row[key], self.episode)
                 bar.update(1)
                 bar.set_postfix_str(
                     f"ret {row['return_total']:7.1f} arcs {row['arcs_welded']} "
