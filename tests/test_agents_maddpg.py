@@ -13,6 +13,10 @@ from agents.maddpg import MADDPG, clip_grad_norm_per_agent_, resolve_device, sof
 from agents.noise import GaussianNoise
 from weldcell.errors import OptionError
 
+# Small networks run fastest on one thread, and a second thread only fights the
+# other jobs on a 2-core machine (oversubscribed OpenMP threads spin).
+torch.set_num_threads(1)
+
 SMALL = dataclasses.replace(FAST, actor_hidden=(8,), critic_hidden=(8,), batch_size=4, buffer_size=16)
 
 
