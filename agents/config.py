@@ -51,6 +51,8 @@ class TrainConfig:
     """Rewards are multiplied by this before they enter the TD target (returns are logged unscaled)."""
     shared_reward: bool = False
     """Every critic learns the mean of all robots' rewards (a team reward) instead of its own r_i (line 12)."""
+    train_clearance_margin_m: float = 0.0
+    """Safety margin of r_c in the training env only (task option clearance_margin_m); evaluation uses the task as given."""
     actor_action_l2: float = 0.0
     """Weight of a penalty on the actor's squared output, which keeps tanh out of saturation; 0 is off."""
     target_noise_std: float = 0.0
@@ -117,6 +119,7 @@ class TrainConfig:
             "noise_correlation": 0.0 <= self.noise_correlation < 1.0,
             "grad_clip_norm": self.grad_clip_norm >= 0.0,
             "target_noise_std": self.target_noise_std >= 0.0,
+            "train_clearance_margin_m": self.train_clearance_margin_m >= 0.0,
             "target_noise_clip": self.target_noise_clip >= 0.0,
             "actor_lr": self.actor_lr > 0.0,
             "critic_lr": self.critic_lr > 0.0,
@@ -172,6 +175,12 @@ FAST = dataclasses.replace(
     # this cut the checkpoint-to-checkpoint swings of the evaluation.
     target_noise_std=0.2,
     target_noise_clip=0.5,
+    # r_c (eq. 5) fires only at contact, so the cheapest path grazes an obstacle's
+    # tangent and the start jitter decides whether it touches: seed 1 touched in
+    # 8 % of evaluation episodes without a margin. Penalising the last 3 cm
+    # before contact (training env only; the planner keeps the same margin)
+    # brought it to 4 %, with a shorter makespan.
+    train_clearance_margin_m=0.03,
     # N(0,1) noise on a [-1,1] force swamps the policy; start at 0.5 and decay
     # linearly to 0.05 by episode 300, so the last third of the run looks like
     # the deterministic evaluation.

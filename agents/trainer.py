@@ -114,7 +114,10 @@ class Trainer:
         torch.manual_seed(config.seed)
         self.device = resolve_device(config.device)
         options = task_options_dict(self.task_config)
-        self.env = weldcell.parallel_env(self.scene, **options)
+        # The training env may penalise near-contacts (a safety margin for r_c);
+        # the evaluation env, which picks the best checkpoint, is the task as given.
+        train_options = {**options, "clearance_margin_m": max(options["clearance_margin_m"], config.train_clearance_margin_m)}
+        self.env = weldcell.parallel_env(self.scene, **train_options)
         self.eval_env = weldcell.parallel_env(self.scene, **options)
         self.agents = list(self.env.possible_agents)
         n = len(self.agents)

@@ -151,3 +151,24 @@ def test_random_layout_each_episode_is_seeded_and_physical():
     np.testing.assert_array_equal(layouts[0], layouts[1])
     assert not np.allclose(layouts[0], layouts[2])
     assert env.observation_space("robot_0").shape == (54,)
+
+
+def test_clearance_margin_penalises_near_contact_but_reports_exact_contact():
+    # obstacle_0 (radius 0.08) at (-0.5, 0.22); robot radius 0.01: contact at <= 0.09 m.
+    near = np.array([[-0.5, 0.22 + 0.11]])  # 0.11 m: 0.02 m short of contact
+    for margin, expected_r_c in ((0.0, 0.0), (0.03, -1.0), (0.015, 0.0)):
+        env = weldcell.load("paper", clearance_margin_m=margin)
+        env.reset()
+        env.physics.set_robot_positions(near, [0])
+        env.task.after_step(env.physics)
+        assert env.task.reward_terms["collision"][0] == expected_r_c, margin
+        assert not env.task.obstacle_hit[0]  # the reported flag is the exact contact test
+    # Robots 0.025 m apart (contact at 0.02): only a margin > 0.005 m penalises both.
+    env = weldcell.load("paper", clearance_margin_m=0.01)
+    env.reset()
+    env.physics.set_robot_positions(np.array([[0.3, 0.5], [0.325, 0.5]]), [0, 1])
+    env.task.after_step(env.physics)
+    np.testing.assert_array_equal(env.task.reward_terms["collision"][:2], [-1.0, -1.0])
+    assert not env.task.robot_hit[:2].any()
+    with pytest.raises(OptionError, match="clearance_margin_m"):
+        weldcell.load("paper", clearance_margin_m=-0.1)

@@ -51,6 +51,11 @@ class TaskConfig:
     """Seconds per control step; the physics timestep (0.01 s in the bundled scenes) divides it."""
     robot_collision_penalty: bool = True
     """Add -1 to r_c (eq. 5) when a robot touches another robot."""
+    clearance_margin_m: float = 0.0
+    """r_c (eq. 5) already fires this close to contact (||p_i - p_Ok|| <= D_i + D_m + margin); 0 is the paper's test.
+
+    A safety margin for training: the collision flags in ``info`` and every
+    reported metric always use the exact contact test."""
     velocity_limit_mps: float = 1.0
     """Per-axis speed limit of eq. (1)."""
 
@@ -72,7 +77,7 @@ class TaskConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise OptionError(f"{name}={value!r}: must be a positive number")
-        for name in ("sensing_radius_m", "start_jitter_m"):
+        for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise OptionError(f"{name}={value!r}: must be a number >= 0")
@@ -212,7 +217,13 @@ class WeldingTask(base.Task):
         is_welding = state.robot_arc != welding.FREE
         r_w = rewards.welding_reward(is_welding)
         r_d = rewards.distance_reward(prox.d_start, is_welding, welding.claimable(state))
-        r_c = rewards.collision_reward(self.obstacle_hit, self.robot_hit, cfg.robot_collision_penalty)
+        if cfg.clearance_margin_m > 0.0:  # r_c with a safety margin; the hit flags above stay exact contacts
+            margin = self.robot_radii + cfg.clearance_margin_m
+            near_obstacle = rewards.obstacle_contacts(prox.d_obstacle, margin, self.obstacle_radii)
+            near_robot = rewards.robot_contacts(prox.d_neighbour, self.robot_radii + cfg.clearance_margin_m / 2, self.observer.others)
+            r_c = rewards.collision_reward(near_obstacle, near_robot, cfg.robot_collision_penalty)
+        else:
+            r_c = rewards.collision_reward(self.obstacle_hit, self.robot_hit, cfg.robot_collision_penalty)
         self.reward_terms = {"weld": r_w, "distance": r_d, "collision": r_c}
         self.rewards = rewards.total_reward(cfg.weights, r_w, r_d, r_c)
 
