@@ -53,6 +53,8 @@ class TrainConfig:
     """Every critic learns the mean of all robots' rewards (a team reward) instead of its own r_i (line 12)."""
     train_clearance_margin_m: float = 0.0
     """Safety margin of r_c in the training env only (task option clearance_margin_m); evaluation uses the task as given."""
+    train_idle_motion_penalty: float = 0.0
+    """Penalty per m/s of an idle robot's speed in the training env only (task option idle_motion_penalty)."""
     actor_action_l2: float = 0.0
     """Weight of a penalty on the actor's squared output, which keeps tanh out of saturation; 0 is off."""
     target_noise_std: float = 0.0
@@ -120,6 +122,7 @@ class TrainConfig:
             "grad_clip_norm": self.grad_clip_norm >= 0.0,
             "target_noise_std": self.target_noise_std >= 0.0,
             "train_clearance_margin_m": self.train_clearance_margin_m >= 0.0,
+            "train_idle_motion_penalty": self.train_idle_motion_penalty >= 0.0,
             "target_noise_clip": self.target_noise_clip >= 0.0,
             "actor_lr": self.actor_lr > 0.0,
             "critic_lr": self.critic_lr > 0.0,

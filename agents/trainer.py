@@ -116,7 +116,11 @@ class Trainer:
         options = task_options_dict(self.task_config)
         # The training env may penalise near-contacts (a safety margin for r_c);
         # the evaluation env, which picks the best checkpoint, is the task as given.
-        train_options = {**options, "clearance_margin_m": max(options["clearance_margin_m"], config.train_clearance_margin_m)}
+        train_options = {
+            **options,
+            "clearance_margin_m": max(options["clearance_margin_m"], config.train_clearance_margin_m),
+            "idle_motion_penalty": max(options["idle_motion_penalty"], config.train_idle_motion_penalty),
+        }
         self.env = weldcell.parallel_env(self.scene, **train_options)
         self.eval_env = weldcell.parallel_env(self.scene, **options)
         self.agents = list(self.env.possible_agents)

@@ -89,8 +89,10 @@ def test_a_new_run_refuses_an_existing_folder_and_resume_needs_one(tmp_path, sce
         Trainer(TINY, scene, TASK, tmp_path / "empty", resume=True, log=quiet)
 
 
-def test_training_clearance_margin_reaches_only_the_training_env(tmp_path, scene):
-    config = dataclasses.replace(TINY, train_clearance_margin_m=0.03)
+def test_training_reward_shaping_reaches_only_the_training_env(tmp_path, scene):
+    config = dataclasses.replace(TINY, train_clearance_margin_m=0.03, train_idle_motion_penalty=0.5)
     trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
     assert trainer.env.task.config.clearance_margin_m == 0.03
+    assert trainer.env.task.config.idle_motion_penalty == 0.5
     assert trainer.eval_env.task.config.clearance_margin_m == TASK.get("clearance_margin_m", 0.0)
+    assert trainer.eval_env.task.config.idle_motion_penalty == TASK.get("idle_motion_penalty", 0.0)

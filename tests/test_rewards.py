@@ -92,3 +92,14 @@ def test_robot_robot_penalty_is_optional():
     np.testing.assert_allclose(env.task.reward_terms["collision"], [0, 0, 0])
     assert env.task.robot_hit.tolist() == [True, True, False]  # still reported, just not penalised
 
+
+
+def test_idle_motion_penalty_only_once_no_arc_is_claimable():
+    speed = np.array([0.5, 1.2, 0.0])
+    welding = np.array([False, True, False])
+    # An arc is still claimable: nobody is idle, the term is 0.
+    np.testing.assert_array_equal(rewards.idle_motion_reward(speed, welding, np.array([True, False]), 2.0), [0, 0, 0])
+    # Nothing claimable: free robots pay 2.0 per m/s; the welder pays nothing.
+    np.testing.assert_allclose(rewards.idle_motion_reward(speed, welding, np.array([False, False]), 2.0), [-1.0, 0.0, 0.0])
+    # Off by default (the paper).
+    np.testing.assert_array_equal(rewards.idle_motion_reward(speed, welding, np.array([False, False]), 0.0), [0, 0, 0])

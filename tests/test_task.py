@@ -172,3 +172,19 @@ def test_clearance_margin_penalises_near_contact_but_reports_exact_contact():
     assert not env.task.robot_hit[:2].any()
     with pytest.raises(OptionError, match="clearance_margin_m"):
         weldcell.load("paper", clearance_margin_m=-0.1)
+
+
+def test_idle_motion_penalty_replaces_r_d_of_an_idle_robot():
+    env = weldcell.load("paper", idle_motion_penalty=2.0)
+    env.reset()
+    env.task.state.arc_status[:] = WELDED  # nothing is claimable: every free robot is idle
+    env.physics.set_robot_positions(np.array([[0.3, 0.5], [0.3, 0.9], [-0.9, 0.5]]))
+    env.physics.set_robot_velocities(np.array([[0.3, 0.4], [0.0, 0.0], [0.0, -1.0]]))
+    env.task.after_step(env.physics)
+    np.testing.assert_allclose(env.task.reward_terms["distance"], [-1.0, 0.0, -2.0])  # -2.0 * speed
+    paper = weldcell.load("paper")
+    paper.reset()
+    paper.task.state.arc_status[:] = WELDED
+    paper.physics.set_robot_velocities(np.array([[0.3, 0.4], [0.0, 0.0], [0.0, -1.0]]))
+    paper.task.after_step(paper.physics)
+    np.testing.assert_array_equal(paper.task.reward_terms["distance"], [0.0, 0.0, 0.0])

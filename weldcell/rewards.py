@@ -49,6 +49,19 @@ def distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndar
     return np.where(welding, 0.0, -nearest)
 
 
+def idle_motion_reward(speed: np.ndarray, welding: np.ndarray, claimable: np.ndarray, penalty: float) -> np.ndarray:
+    """Optional extension of eq. (4): -penalty * speed for a free robot once no arc is claimable.
+
+    Our reading of r_d gives such an idle robot 0 whatever it does, so a
+    learned idle robot coasts about the cell (nothing damps it) and the
+    paths are far from the paper's "near-shortest". speed (n,) is in m/s;
+    returns (n,) <= 0, all zeros while an arc is claimable or penalty is 0.
+    """
+    if penalty == 0.0 or claimable.any():
+        return np.zeros(len(welding))
+    return np.where(welding, 0.0, -penalty * speed)
+
+
 def obstacle_contacts(d_obstacle: np.ndarray, robot_radii: np.ndarray, obstacle_radii: np.ndarray) -> np.ndarray:
     """(n,) bool: ||p_i - p_Ok|| <= D_i + D_m for some obstacle k (the test of eq. 5).
 

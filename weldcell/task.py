@@ -56,6 +56,8 @@ class TaskConfig:
 
     A safety margin for training: the collision flags in ``info`` and every
     reported metric always use the exact contact test."""
+    idle_motion_penalty: float = 0.0
+    """r_d (eq. 4) of a free robot once no arc is claimable becomes -this * its speed (m/s) instead of 0; 0 is the paper."""
     velocity_limit_mps: float = 1.0
     """Per-axis speed limit of eq. (1)."""
 
@@ -77,7 +79,7 @@ class TaskConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise OptionError(f"{name}={value!r}: must be a positive number")
-        for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m"):
+        for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m", "idle_motion_penalty"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise OptionError(f"{name}={value!r}: must be a number >= 0")
@@ -216,7 +218,11 @@ class WeldingTask(base.Task):
         self.robot_hit = rewards.robot_contacts(prox.d_neighbour, self.robot_radii, self.observer.others)
         is_welding = state.robot_arc != welding.FREE
         r_w = rewards.welding_reward(is_welding)
-        r_d = rewards.distance_reward(prox.d_start, is_welding, welding.claimable(state))
+        claimable = welding.claimable(state)
+        r_d = rewards.distance_reward(prox.d_start, is_welding, claimable)
+        if cfg.idle_motion_penalty > 0.0:
+            speed = np.hypot(self.velocities[:, 0], self.velocities[:, 1])
+            r_d = r_d + rewards.idle_motion_reward(speed, is_welding, claimable, cfg.idle_motion_penalty)
         if cfg.clearance_margin_m > 0.0:  # r_c with a safety margin; the hit flags above stay exact contacts
             margin = self.robot_radii + cfg.clearance_margin_m
             near_obstacle = rewards.obstacle_contacts(prox.d_obstacle, margin, self.obstacle_radii)
