@@ -162,7 +162,7 @@ def main() -> int:
         status = f"{e.arcs_welded} arcs welded in {e.steps} steps" + (
             ", no contact" if not (e.obstacle_collision or e.robot_collision) else f", {e.obstacle_contact_steps} obstacle contact steps"
         )
-        title = f"{layout} (trained on {trained}): {status}, path {sum(e.path_length_m):.2f} m"
+        title = f"{layout} (trained on {trained})\n{status}, path {sum(e.path_length_m):.2f} m"
         fig2.append(plot_trajectories(load_scene(layout), e.trajectory, figures / f"{name}.png", title))
 
     write_results(args, preset, seeds, runs, evaluations, greedy, [fig1b, seeds_fig, *fig2], time.time() - started)
@@ -171,12 +171,17 @@ def main() -> int:
 
 
 def write_results(args, preset, seeds, runs, evaluations, greedy, figures, wall_s) -> None:
+    if args.skip_train:  # the trainings were reused: say how long they took when they ran
+        trained_min = sum(run["wall_s"] for run in runs.values()) / 60
+        duration = f"this evaluation {wall_s / 60:.0f} min, the reused trainings {trained_min:.0f} min"
+    else:
+        duration = f"whole script {wall_s / 60:.0f} min"
     lines = [
         BEGIN,
         "",
         f"Generated {time.strftime('%Y-%m-%d %H:%M')} on {platform.machine()} / Python {platform.python_version()}, "
         f"preset `{preset}`, start jitter ±{START_JITTER_M} m, {args.eval_episodes} evaluation episodes per layout "
-        f"(deterministic policy, best checkpoint), whole script {wall_s / 60:.0f} min.",
+        f"(deterministic policy, best checkpoint), {duration}.",
         "",
         "### Targets: default weights (1, 1, 1) on `paper`, one row per seed",
         "",
