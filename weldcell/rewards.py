@@ -62,24 +62,24 @@ def idle_motion_reward(speed: np.ndarray, welding: np.ndarray, claimable: np.nda
     return np.where(welding, 0.0, -penalty * speed)
 
 
-def obstacle_contacts(d_obstacle: np.ndarray, robot_radii: np.ndarray, obstacle_radii: np.ndarray) -> np.ndarray:
-    """(n,) bool: ||p_i - p_Ok|| <= D_i + D_m for some obstacle k (the test of eq. 5).
+def obstacle_contacts(d_obstacle: np.ndarray, robot_radii: np.ndarray, obstacle_radii: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """(n,) bool: ||p_i - p_Ok|| <= D_i + D_m + margin for some obstacle k (the test of eq. 5 when margin is 0).
 
     d_obstacle (n, k) is ||p_i - p_Ok|| in metres.
     """
     if d_obstacle.shape[1] == 0:
         return np.zeros(len(d_obstacle), bool)
-    return np.logical_or.reduce(d_obstacle <= robot_radii[:, None] + obstacle_radii[None, :], axis=1)
+    return np.logical_or.reduce(d_obstacle <= robot_radii[:, None] + obstacle_radii[None, :] + margin, axis=1)
 
 
-def robot_contacts(d_neighbour: np.ndarray, robot_radii: np.ndarray, others: np.ndarray) -> np.ndarray:
-    """(n,) bool: ||p_i - p_j|| <= D_i + D_j for some other robot j.
+def robot_contacts(d_neighbour: np.ndarray, robot_radii: np.ndarray, others: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """(n,) bool: ||p_i - p_j|| <= D_i + D_j + margin for some other robot j (contact when margin is 0).
 
     d_neighbour (n, n-1) is the distance to robot ``others[i, s]``.
     """
     if d_neighbour.shape[1] == 0:
         return np.zeros(len(d_neighbour), bool)
-    return np.logical_or.reduce(d_neighbour <= robot_radii[:, None] + robot_radii[others], axis=1)
+    return np.logical_or.reduce(d_neighbour <= robot_radii[:, None] + robot_radii[others] + margin, axis=1)
 
 
 def pairwise_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -223,13 +223,12 @@ class WeldingTask(base.Task):
         if cfg.idle_motion_penalty > 0.0:
             speed = np.hypot(self.velocities[:, 0], self.velocities[:, 1])
             r_d = r_d + rewards.idle_motion_reward(speed, is_welding, claimable, cfg.idle_motion_penalty)
+        near_obstacle, near_robot = self.obstacle_hit, self.robot_hit
         if cfg.clearance_margin_m > 0.0:  # r_c with a safety margin; the hit flags above stay exact contacts
-            margin = self.robot_radii + cfg.clearance_margin_m
-            near_obstacle = rewards.obstacle_contacts(prox.d_obstacle, margin, self.obstacle_radii)
-            near_robot = rewards.robot_contacts(prox.d_neighbour, self.robot_radii + cfg.clearance_margin_m / 2, self.observer.others)
-            r_c = rewards.collision_reward(near_obstacle, near_robot, cfg.robot_collision_penalty)
-        else:
-            r_c = rewards.collision_reward(self.obstacle_hit, self.robot_hit, cfg.robot_collision_penalty)
+            margin = cfg.clearance_margin_m
+            near_obstacle = rewards.obstacle_contacts(prox.d_obstacle, self.robot_radii, self.obstacle_radii, margin)
+            near_robot = rewards.robot_contacts(prox.d_neighbour, self.robot_radii, self.observer.others, margin)
+        r_c = rewards.collision_reward(near_obstacle, near_robot, cfg.robot_collision_penalty)
         self.reward_terms = {"weld": r_w, "distance": r_d, "collision": r_c}
         self.rewards = rewards.total_reward(cfg.weights, r_w, r_d, r_c)
 
