@@ -18,7 +18,8 @@ ORIGIN = np.zeros((1, 2))
 def around_one_circle(a: np.ndarray, b: np.ndarray, r: float) -> float:
     """Closed form: tangent from a, arc, tangent to b, around a circle of radius r at the origin."""
     da, db = np.linalg.norm(a), np.linalg.norm(b)
-    theta = math.acos(np.clip(a @ b / (da * db), -1, 1))  # angle a-O-b
+    # Angle a-O-b by atan2: acos of the cosine loses ~sqrt(eps) of precision near pi.
+    theta = math.atan2(abs(a[0] * b[1] - a[1] * b[0]), float(a @ b))
     wrap = theta - math.acos(r / da) - math.acos(r / db)
     return math.sqrt(da**2 - r**2) + math.sqrt(db**2 - r**2) + r * wrap
 
