@@ -9,6 +9,15 @@ and the fix. The naming convention (SPEC §2) is the editing interface:
 - obstacle: ``<geom name="obstacle_ID" type="cylinder">``, radius = first size;
 - arc:      two sites ``arc_ID_start`` and ``arc_ID_end``.
 
+Beyond the names, the loader checks what eq. (1) and the task assume: finite
+numbers and a positive ``<option timestep>``; each robot a 1 kg point mass
+(no armature) driven by force motors with gain 1, gear 1 and ``ctrlrange="-1 1"``;
+walls that enclose every robot (the :class:`Workspace`, found by casting rays
+from each robot's start); arc endpoints inside the workspace and clear of the
+obstacles. What is legitimate but unusual (joint damping, friction, springs or
+limits, in-plane gravity, a seam that crosses an obstacle) gives a
+:class:`~weldcell.errors.SceneWarning` instead.
+
 Robots and arcs are ordered as they appear in the file. After validation the
 loader adds what only rendering needs: a non-colliding capsule
 ``arc_ID_seam`` per arc (recoloured as the seam is welded) and a top-down
@@ -17,12 +26,15 @@ camera ``top`` when the file has none.
 
 from __future__ import annotations
 
+import contextlib
 import difflib
+import math
 import re
 import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator, Sequence
 
 import mujoco
 import numpy as np
@@ -38,7 +50,16 @@ BUNDLED_SCENES: dict[str, Path] = {
 }
 
 WORKSPACE_HALF_M = 1.0
-"""The workspace is the square [-1, 1] m x [-1, 1] m (SPEC §2)."""
+"""The bundled cell's walls (``assets/common/cell.xml``) enclose the square [-1, 1] m x [-1, 1] m (SPEC §2)."""
+
+WALL_RAYS = 360
+"""Rays cast in the plane from each robot's start to find the walls (1 degree apart).
+
+A gap in the walls narrower than the spacing of the rays where they reach it
+(about 3.5 cm at 2 m) can go unseen."""
+
+MASS_TOLERANCE_KG = 1e-6
+"""A robot's moving mass must be 1 kg (eq. 1) to within this."""
 
 SEAM_RADIUS_M = 0.006
 """Thickness of the visual seam capsule (rendering only; it never collides)."""
@@ -89,6 +110,54 @@ class Obstacle:
 
 
 @dataclass(frozen=True)
+class Workspace:
+    """The floor area the walls enclose, as an axis-aligned box in metres.
+
+    It is the bounding box of where rays cast in the plane from every robot's
+    start first hit a wall (a static geom, not an obstacle, that collides with
+    the robot): exact for box walls, as in the bundled cell ([-1, 1]^2). Robot
+    centres stay at least their radius inside it.
+    """
+
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+
+    @classmethod
+    def square(cls, half_m: float) -> Workspace:
+        return cls(-half_m, half_m, -half_m, half_m)
+
+    @property
+    def width_m(self) -> float:
+        return self.x_max - self.x_min
+
+    @property
+    def height_m(self) -> float:
+        return self.y_max - self.y_min
+
+    @property
+    def diagonal_m(self) -> float:
+        """Longest distance between two points of the workspace (bounds any position difference)."""
+        return float(np.hypot(self.width_m, self.height_m))
+
+    @property
+    def max_abs_m(self) -> float:
+        """Largest |x| or |y| in the workspace (bounds any position coordinate)."""
+        return float(max(abs(self.x_min), abs(self.x_max), abs(self.y_min), abs(self.y_max)))
+
+    def contains(self, point: np.ndarray, margin_m: float = 0.0) -> bool:
+        """True when ``point`` (2,) lies inside the box shrunk by ``margin_m`` on every side."""
+        x, y = float(point[0]), float(point[1])
+        return (
+            self.x_min + margin_m <= x <= self.x_max - margin_m and self.y_min + margin_m <= y <= self.y_max - margin_m
+        )
+
+    def describe(self) -> str:
+        return f"[{self.x_min:g}, {self.x_max:g}] x [{self.y_min:g}, {self.y_max:g}] m"
+
+
+@dataclass(frozen=True)
 class Scene:
     """A validated welding cell: the MJCF spec plus what the task reads from it."""
 
@@ -100,7 +169,9 @@ class Scene:
     spec: mujoco.MjSpec = field(repr=False)
     """The spec, with seam capsules and the ``top`` camera added; compile() it."""
     warnings: tuple[str, ...] = ()
-    """Near-misses of the naming convention (also issued as SceneWarning)."""
+    """Near-misses of the naming convention and unusual cells (also issued as SceneWarning)."""
+    workspace: Workspace = Workspace.square(WORKSPACE_HALF_M)
+    """The area the walls enclose (loaded scenes); the bundled cell's square for a Scene built by hand."""
 
     @property
     def label(self) -> str:
@@ -110,7 +181,10 @@ class Scene:
         return self.spec.compile()
 
     def summary(self) -> str:
-        lines = [f"{self.label}: {len(self.robots)} robots, {len(self.arcs)} arcs, {len(self.obstacles)} obstacles"]
+        lines = [
+            f"{self.label}: {len(self.robots)} robots, {len(self.arcs)} arcs, {len(self.obstacles)} obstacles, "
+            f"workspace {self.workspace.describe()}"
+        ]
         for r in self.robots:
             lines.append(f"  robot    {r.name:<14} start ({r.start[0]:+.3f}, {r.start[1]:+.3f})  radius {r.radius_m:.3f} m")
         for a in self.arcs:
@@ -140,11 +214,27 @@ def load_scene(scene: str | Path) -> Scene:
         return scene
     path = resolve_scene(scene)
     _check_xml(path)
+    parser_notes: list[str] = []
     try:
-        spec = mujoco.MjSpec.from_file(str(path))
+        with _mujoco_warnings_to(parser_notes):
+            spec = mujoco.MjSpec.from_file(str(path))
     except ValueError as exc:  # MuJoCo's XML/schema errors
         raise SceneError(f"{path}: MuJoCo cannot parse the scene: {_one_line(exc)}; fix the element it names") from None
-    return scene_from_spec(spec, source=path)
+    return scene_from_spec(spec, source=path, extra_notes=parser_notes)
+
+
+@contextlib.contextmanager
+def _mujoco_warnings_to(notes: list[str]) -> Iterator[None]:
+    """Collect MuJoCo's own warnings (e.g. "XML contains a 'NaN'") instead of letting it print them.
+
+    They become SceneWarnings once the scene is valid; a refused scene prints
+    only its one-line error."""
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(lambda text: notes.append(f"MuJoCo: {_one_line(text)}"))
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
 
 
 def load_scene_string(xml: str, source: str | None = None) -> Scene:
@@ -161,28 +251,42 @@ def load_scene_string(xml: str, source: str | None = None) -> Scene:
     return scene_from_spec(spec, source=label)
 
 
-def scene_from_spec(spec: mujoco.MjSpec, source: Path | None = None) -> Scene:
-    """Validate a spec against the naming convention and decorate it for rendering."""
+def scene_from_spec(spec: mujoco.MjSpec, source: Path | None = None, extra_notes: Sequence[str] = ()) -> Scene:
+    """Validate a spec against the naming convention and eq. (1), find its workspace, decorate it for rendering.
+
+    ``extra_notes`` (e.g. MuJoCo's parser warnings) are issued as SceneWarnings
+    with the cell's own notes once the scene is valid.
+    """
     label = str(source) if source is not None else "<generated scene>"
+    notes: list[str] = []
     try:
-        model = spec.compile()
+        with _mujoco_warnings_to(notes):
+            model = spec.compile()
     except ValueError as exc:
-        raise SceneError(f"{label}: MuJoCo cannot compile the scene: {_one_line(exc)}") from None
+        raise SceneError(f"{label}: MuJoCo cannot compile the scene: {_one_line(exc)}; fix the element it names") from None
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
 
-    notes = _near_misses(model)
-    for note in notes:
+    # Naming near-misses come first, even when an error follows: they often explain it.
+    near = _near_misses(model)
+    for note in near:
         warnings.warn(f"{label}: {note}", SceneWarning, stacklevel=2)
 
+    _check_options(model, label)
+    _check_finite(model, data, label)
     robots = _robots(model, data, label)
     arcs = _arcs(model, data, label)
     obstacles = _obstacles(model, data, label)
-    _check_layout(robots, arcs, obstacles, label)
+    workspace = _workspace(model, data, robots, label)
+    _check_layout(robots, arcs, obstacles, workspace, label)
+
+    unusual = [*extra_notes, *notes, *_unusual_dynamics(model, robots), *_seams_through_obstacles(robots, arcs, obstacles)]
+    for note in unusual:
+        warnings.warn(f"{label}: {note}", SceneWarning, stacklevel=2)
 
     decorated = spec.copy()
     _decorate(decorated, arcs)
-    return Scene(source, tuple(robots), tuple(arcs), tuple(obstacles), decorated, tuple(notes))
+    return Scene(source, tuple(robots), tuple(arcs), tuple(obstacles), decorated, (*near, *unusual), workspace)
 
 
 # --- validation ------------------------------------------------------------
@@ -216,6 +320,57 @@ def _name(model: mujoco.MjModel, obj: mujoco.mjtObj, i: int) -> str:
     return mujoco.mj_id2name(model, obj, i) or ""
 
 
+def _numbers(values) -> str:
+    """(x, y, ...) with plain numbers, never numpy reprs like ``np.float64(1.0)``."""
+    return "(" + ", ".join(f"{float(v):.4g}" for v in values) + ")"
+
+
+def _geom_element(model: mujoco.MjModel, g: int) -> str:
+    name = _name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+    if name:
+        return f'<geom name="{name}">'
+    kind = mujoco.mjtGeom(model.geom_type[g]).name.removeprefix("mjGEOM_").lower()
+    return f'<geom type="{kind}"> (unnamed, geom #{g})'
+
+
+def _check_options(model: mujoco.MjModel, label: str) -> None:
+    timestep = float(model.opt.timestep)
+    # MuJoCo compiles timestep 0, < 0 or nan; the task then divides by it.
+    if not (math.isfinite(timestep) and timestep > 0):
+        raise SceneError(
+            f'{label}: <option timestep="{timestep:g}"> must be a positive number of seconds; '
+            'write <option timestep="0.01"/> (the bundled scenes\' value)'
+        )
+
+
+def _check_finite(model: mujoco.MjModel, data: mujoco.MjData, label: str) -> None:
+    """Refuse nan/inf positions and sizes: MuJoCo compiles them, the task then computes nan rewards."""
+
+    def shown(local: np.ndarray, world: np.ndarray) -> str:
+        # The pos as written when it is the culprit, else the world position (a quat or a parent's pos is).
+        return f"pos {_numbers(local)}" if not np.all(np.isfinite(local)) else f"world position {_numbers(world)}"
+
+    fix = "write finite numbers in its pos (and quat or euler, and those of the bodies around it)"
+    for b in range(1, model.nbody):
+        if not np.all(np.isfinite(data.xpos[b])):
+            name = _name(model, mujoco.mjtObj.mjOBJ_BODY, b)
+            raise SceneError(f'{label}: <body name="{name}"> has a non-finite {shown(model.body_pos[b], data.xpos[b])}; {fix}')
+    for g in range(model.ngeom):
+        if not np.all(np.isfinite(data.geom_xpos[g])):
+            raise SceneError(
+                f"{label}: {_geom_element(model, g)} has a non-finite {shown(model.geom_pos[g], data.geom_xpos[g])}; {fix}"
+            )
+        if not np.all(np.isfinite(model.geom_size[g])):
+            raise SceneError(
+                f"{label}: {_geom_element(model, g)} has a non-finite size {_numbers(model.geom_size[g])}; "
+                "write finite numbers in its size"
+            )
+    for i in range(model.nsite):
+        if not np.all(np.isfinite(data.site_xpos[i])):
+            name = _name(model, mujoco.mjtObj.mjOBJ_SITE, i)
+            raise SceneError(f'{label}: <site name="{name}"> has a non-finite {shown(model.site_pos[i], data.site_xpos[i])}; {fix}')
+
+
 def _robots(model: mujoco.MjModel, data: mujoco.MjData, label: str) -> list[Robot]:
     robots = []
     for b in range(1, model.nbody):
@@ -236,7 +391,7 @@ def _robots(model: mujoco.MjModel, data: mujoco.MjData, label: str) -> list[Robo
             key = "x" if np.allclose(axis, (1, 0, 0)) else "y" if np.allclose(axis, (0, 1, 0)) else None
             if key is None or key in axes:
                 raise SceneError(
-                    f"{label}: {element} joint '{jname}' has axis {tuple(np.round(axis, 3))}; "
+                    f"{label}: {element} joint '{jname}' has axis {_numbers(axis)}; "
                     "a robot needs one slide joint with axis=\"1 0 0\" and one with axis=\"0 1 0\""
                 )
             axes[key] = j
@@ -271,11 +426,26 @@ def _robots(model: mujoco.MjModel, data: mujoco.MjData, label: str) -> list[Robo
                     f"{label}: the actuator on joint '{jname}' of {element} is not a force <motor>; "
                     "eq. (1) needs <motor> (a direct force), not a position or velocity servo"
                 )
+            motor = f"the motor on joint '{jname}' of {element}"
             if not model.actuator_ctrllimited[a] or not np.allclose(model.actuator_ctrlrange[a], (-1, 1)):
+                limits = _numbers(model.actuator_ctrlrange[a]) if model.actuator_ctrllimited[a] else "unlimited"
+                raise SceneError(f"{label}: {motor} has ctrlrange {limits}; eq. (1) needs ctrlrange=\"-1 1\"")
+            # Force = gain * gear * control; eq. (1) with u in [-1, 1] needs both to be 1.
+            gear, gain = float(model.actuator_gear[a, 0]), float(model.actuator_gainprm[a, 0])
+            if gear != 1.0:
                 raise SceneError(
-                    f"{label}: the motor on joint '{jname}' of {element} has ctrlrange "
-                    f"{tuple(model.actuator_ctrlrange[a])}; eq. (1) needs ctrlrange=\"-1 1\""
+                    f'{label}: {motor} has gear="{gear:g}"; eq. (1) needs gear="1" '
+                    "(the force in newtons is gear x control, and control is in [-1, 1])"
                 )
+            if gain != 1.0:
+                raise SceneError(f'{label}: {motor} has gain {gain:g}; eq. (1) needs gainprm="1" (write a plain <motor>)')
+            if model.actuator_forcelimited[a]:
+                low, high = model.actuator_forcerange[a]
+                if low > -1.0 or high < 1.0:
+                    raise SceneError(
+                        f"{label}: {motor} has forcerange {_numbers((low, high))}, which clips eq. (1)'s "
+                        "force u in [-1, 1] N; remove forcerange or widen it to \"-1 1\""
+                    )
         spheres = [
             g for g in range(model.ngeom) if model.geom_bodyid[g] == b and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE
         ]
@@ -283,6 +453,19 @@ def _robots(model: mujoco.MjModel, data: mujoco.MjData, label: str) -> list[Robo
             raise SceneError(f"{label}: {element} has no sphere geom; add <geom type=\"sphere\" size=\"0.01\" mass=\"1\"/>")
         if model.body_parentid[b] != 0:
             raise SceneError(f"{label}: {element} is nested in another body; robots are children of <worldbody>")
+        mass = float(model.body_subtreemass[b])
+        if abs(mass - 1.0) > MASS_TOLERANCE_KG:
+            raise SceneError(
+                f"{label}: {element} has mass {mass:.6g} kg; eq. (1) is a 1 kg point mass: give its geoms "
+                'mass="1" in total (without mass, MuJoCo computes it from density x volume)'
+            )
+        for j in axes.values():
+            armature = float(model.dof_armature[model.jnt_dofadr[j]])
+            if armature != 0.0:
+                raise SceneError(
+                    f"{label}: {element} joint '{_name(model, mujoco.mjtObj.mjOBJ_JOINT, j)}' has armature "
+                    f'{armature:g}, which adds to the 1 kg moving mass of eq. (1); write armature="0"'
+                )
         radius = float(model.geom_size[spheres[0], 0])
         start = data.xpos[b, :2].copy()
         start.setflags(write=False)
@@ -342,17 +525,101 @@ def _obstacles(model: mujoco.MjModel, data: mujoco.MjData, label: str) -> list[O
     return obstacles
 
 
-def _check_layout(robots: list[Robot], arcs: list[Arc], obstacles: list[Obstacle], label: str) -> None:
+_WALLS_FIX = (
+    "enclose the robots with walls, e.g. the bundled cell's four boxes "
+    '<geom type="box" pos="1.05 0 .05" size=".05 1.1 .05"/> (and at x=-1.05), '
+    '<geom type="box" pos="0 1.05 .05" size="1 .05 .05"/> (and at y=-1.05), '
+    "or include assets/common/materials.xml and assets/common/cell.xml as the bundled scenes do"
+)
+
+
+def _robot_sphere(model: mujoco.MjModel, body: int) -> int:
+    """The robot's sphere geom (its first one): its radius is D_i, its collision bits the robot's."""
+    return next(
+        g for g in range(model.ngeom) if model.geom_bodyid[g] == body and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE
+    )
+
+
+def _wall_candidates(model: mujoco.MjModel) -> np.ndarray:
+    """(ngeom,) bool: static geoms that are not obstacles (walls, if they collide with the robots)."""
+    static = model.body_weldid[model.geom_bodyid] == 0
+    names = (_name(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(model.ngeom))
+    return static & np.array([not _OBSTACLE_RE.match(n) for n in names], bool)
+
+
+def _collides_with(model: mujoco.MjModel, geom: int) -> np.ndarray:
+    """(ngeom,) bool: geoms whose contype/conaffinity bits let them touch ``geom`` (MuJoCo's filter)."""
+    contype, conaffinity = model.geom_contype, model.geom_conaffinity
+    return ((contype & conaffinity[geom]) | (contype[geom] & conaffinity)) != 0
+
+
+def _workspace(model: mujoco.MjModel, data: mujoco.MjData, robots: list[Robot], label: str) -> Workspace:
+    """Cast WALL_RAYS rays in the plane from every robot's start; each must hit a wall.
+
+    The workspace is the bounding box of the hits. A robot overlapping a wall
+    at its start is refused too (rays cast from inside a box leave it unseen).
+    """
+    angles = np.arange(WALL_RAYS) * (2 * math.pi / WALL_RAYS)
+    vec = np.stack([np.cos(angles), np.sin(angles), np.zeros(WALL_RAYS)], axis=1)
+    vec[np.abs(vec) < 1e-12] = 0.0  # exact axis rays, so box walls give the exact bounds
+    geomid = np.zeros(WALL_RAYS, np.int32)
+    dist = np.zeros(WALL_RAYS)
+    only_group_0 = np.array([1, 0, 0, 0, 0, 0], np.uint8)
+    mujoco.mj_collision(model, data)
+    contacts = data.contact[: data.ncon]
+    # mj_ray filters by geom group and skips invisible geoms; mark the walls on this private model instead.
+    saved = model.geom_group.copy(), model.geom_rgba.copy(), model.geom_matid.copy()
+    candidates = _wall_candidates(model)
+    hits = []
+    try:
+        model.geom_rgba[:, 3] = 1.0
+        model.geom_matid[:] = -1
+        for r in robots:
+            body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, r.name)
+            sphere = _robot_sphere(model, body)
+            walls = candidates & _collides_with(model, sphere)
+            for c in contacts:
+                other = c.geom[1] if c.geom[0] == sphere else c.geom[0] if c.geom[1] == sphere else -1
+                if other >= 0 and walls[other] and c.dist < 0:
+                    raise SceneError(
+                        f'{label}: <body name="{r.name}"> starts inside wall {_geom_element(model, other)} '
+                        f"(overlap {-c.dist:.3f} m); move the robot inside the walls"
+                    )
+            model.geom_group[:] = np.where(walls, 0, 5)
+            origin = data.xpos[body].copy()
+            mujoco.mj_multiRay(
+                model, data, origin, vec.ravel(), only_group_0, True, -1, geomid, dist, None, WALL_RAYS, mujoco.mjMAXVAL
+            )
+            open_rays = np.flatnonzero(geomid < 0)
+            if len(open_rays):
+                d = vec[open_rays[0], :2]
+                raise SceneError(
+                    f'{label}: no wall encloses <body name="{r.name}">: the cell is open from {_numbers(r.start)} '
+                    f"towards {_numbers(d)} ({math.degrees(angles[open_rays[0]]):.0f} deg), so robots could drive "
+                    f"away and there is no workspace; {_WALLS_FIX}"
+                )
+            hits.append(origin[:2] + dist[:, None] * vec[:, :2])
+    finally:
+        model.geom_group[:], model.geom_rgba[:], model.geom_matid[:] = saved
+    points = np.concatenate(hits)
+    low, high = points.min(axis=0), points.max(axis=0)
+    # Rounded to a nanometre so box walls at +-1 give exactly +-1.
+    return Workspace(*(round(float(v), 9) for v in (low[0], high[0], low[1], high[1])))
+
+
+def _check_layout(
+    robots: list[Robot], arcs: list[Arc], obstacles: list[Obstacle], workspace: Workspace, label: str
+) -> None:
     if len(arcs) < len(robots):
         raise SceneError(
             f"{label}: {len(arcs)} arc(s) for {len(robots)} robots; the task needs m >= n arcs: "
             "add arcs (two sites arc_ID_start / arc_ID_end) or remove robots"
         )
     for r in robots:
-        if np.any(np.abs(r.start) > WORKSPACE_HALF_M - r.radius_m):
+        if not workspace.contains(r.start, r.radius_m):
             raise SceneError(
-                f"{label}: <body name=\"{r.name}\"> starts at {tuple(np.round(r.start, 3))}, outside the workspace "
-                f"[-{WORKSPACE_HALF_M}, {WORKSPACE_HALF_M}]^2; move it inside"
+                f"{label}: <body name=\"{r.name}\"> starts at {_numbers(r.start)}, outside the workspace "
+                f"{workspace.describe()} (less its radius {r.radius_m:g} m); move it inside the walls"
             )
         for o in obstacles:
             gap = np.linalg.norm(r.start - o.center) - (r.radius_m + o.radius_m)
@@ -369,6 +636,73 @@ def _check_layout(robots: list[Robot], arcs: list[Arc], obstacles: list[Obstacle
                     f"{label}: <body name=\"{a.name}\"> and <body name=\"{b.name}\"> overlap at the start "
                     f"({-gap:.3f} m); give them different positions"
                 )
+    # Any robot may be sent to any arc, so every endpoint must fit the largest robot.
+    reach = max(r.radius_m for r in robots)
+    for arc in arcs:
+        for which, point in (("start", arc.start), ("end", arc.end)):
+            site = f'<site name="arc_{arc.name}_{which}">'
+            if not workspace.contains(point, reach):
+                raise SceneError(
+                    f"{label}: {site} at {_numbers(point)} lies outside the workspace {workspace.describe()} "
+                    f"(less the robot radius {reach:g} m), where no robot can weld it; move the site inside the walls"
+                )
+            for o in obstacles:
+                if np.linalg.norm(point - o.center) <= o.radius_m + reach:
+                    raise SceneError(
+                        f"{label}: {site} at {_numbers(point)} lies inside <geom name=\"{o.name}\"> "
+                        f"(within its radius {o.radius_m:g} m plus the robot radius {reach:g} m), where no robot "
+                        "can reach it; move the site or the obstacle apart"
+                    )
+
+
+def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    d = b - a
+    t = float(np.clip(np.dot(p - a, d) / np.dot(d, d), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + t * d)))
+
+
+def _seams_through_obstacles(robots: list[Robot], arcs: list[Arc], obstacles: list[Obstacle]) -> list[str]:
+    """A seam whose middle passes through an obstacle: legitimate, but its welder is held against it."""
+    reach = max(r.radius_m for r in robots)
+    notes = []
+    for arc in arcs:
+        for o in obstacles:
+            if _point_segment_distance(o.center, arc.start, arc.end) < o.radius_m + reach:
+                notes.append(
+                    f"arc '{arc.name}' passes through <geom name=\"{o.name}\">: its welder is held on the seam and "
+                    "touches the obstacle (r_c fires); move the arc or the obstacle unless the cell means it"
+                )
+    return notes
+
+
+def _unusual_dynamics(model: mujoco.MjModel, robots: list[Robot]) -> list[str]:
+    """Forces eq. (1) does not have but a real cell might: joint damping, friction, springs, limits, in-plane gravity."""
+    notes = []
+    if np.any(model.opt.gravity[:2] != 0):
+        notes.append(
+            f"<option gravity={_numbers(model.opt.gravity)}> pulls the robots along the floor, which eq. (1) "
+            'does not have; write gravity="0 0 0" (or any z only) unless the cell means it'
+        )
+    for r in robots:
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, r.name)
+        for j in range(model.njnt):
+            if model.jnt_bodyid[j] != body:
+                continue
+            dof = model.jnt_dofadr[j]
+            extras = {
+                "damping": float(model.dof_damping[dof]),
+                "frictionloss": float(model.dof_frictionloss[dof]),
+                "stiffness": float(model.jnt_stiffness[j]),
+            }
+            found = [f'{key}="{value:g}"' for key, value in extras.items() if value != 0.0]
+            if model.jnt_limited[j]:
+                found.append(f'range="{model.jnt_range[j, 0]:g} {model.jnt_range[j, 1]:g}"')
+            if found:
+                notes.append(
+                    f"<body name=\"{r.name}\"> joint '{_name(model, mujoco.mjtObj.mjOBJ_JOINT, j)}' has "
+                    f"{', '.join(found)}, which eq. (1) does not have; remove it unless the cell means it"
+                )
+    return notes
 
 
 def _near_misses(model: mujoco.MjModel) -> list[str]:
