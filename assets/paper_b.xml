@@ -12,17 +12,17 @@
     <body name="robot_0" pos="-0.75 -0.75 0.02" childclass="robot">
       <joint name="robot_0_x" axis="1 0 0"/>
       <joint name="robot_0_y" axis="0 1 0"/>
-      <geom name="robot_0" size="0.01"/>
+      <geom name="robot_0" size="0.01" material="robot_blue"/>
     </body>
     <body name="robot_1" pos="0.0 -0.8 0.02" childclass="robot">
       <joint name="robot_1_x" axis="1 0 0"/>
       <joint name="robot_1_y" axis="0 1 0"/>
-      <geom name="robot_1" size="0.01"/>
+      <geom name="robot_1" size="0.01" material="robot_magenta"/>
     </body>
     <body name="robot_2" pos="0.75 -0.75 0.02" childclass="robot">
       <joint name="robot_2_x" axis="1 0 0"/>
       <joint name="robot_2_y" axis="0 1 0"/>
-      <geom name="robot_2" size="0.01"/>
+      <geom name="robot_2" size="0.01" material="robot_teal"/>
     </body>
 
     <!-- Obstacles: cylinders "obstacle_ID"; the first size is the radius D_m. -->

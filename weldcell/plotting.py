@@ -6,19 +6,26 @@
 - :func:`plot_trajectories`: the robots' paths over the arcs and obstacles of
   one layout.
 
-Matplotlib runs headless (Agg); nothing here needs a display.
+Matplotlib runs headless (Agg); nothing here needs a display. Each robot is
+drawn in its colour from the scene XML (:func:`weldcell.render.robot_colours`),
+the colour its trail and marker have in the video.
 """
 
 from __future__ import annotations
 
 import csv
 import os
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from weldcell.errors import OptionError
+
+if TYPE_CHECKING:
+    from weldcell.scene import Scene
 
 
 def _pyplot():
@@ -30,7 +37,56 @@ def _pyplot():
     return plt
 
 
-ROBOT_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
+# Formats matplotlib's Agg backend writes, by file suffix.
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".eps", ".ps", ".tif", ".tiff", ".webp")
+
+
+def scene_stem(scene: str | os.PathLike) -> str:
+    """A short name for file names: the file stem of an MJCF path, else the bundled name itself."""
+    scene = str(scene)
+    return Path(scene).stem if scene.endswith(".xml") else scene
+
+
+def scene_robot_colours(scene: Scene) -> list[tuple[float, float, float, float]]:
+    """Each robot's RGBA (0..1) from the scene XML, in robot order: the colours of the video."""
+    from weldcell.render import robot_colours
+
+    return [tuple(float(c) for c in rgba) for rgba in robot_colours(scene.compile())]  # type: ignore[misc]
+
+
+def scene_obstacle_colour(scene: Scene) -> tuple[float, float, float]:
+    """The first obstacle's RGB (0..1) from the scene XML (its colour in the video); grey if none."""
+    import mujoco
+
+    from weldcell.render import geom_colour
+
+    model = scene.compile()
+    for o in scene.obstacles:
+        geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, o.name)
+        rgb = geom_colour(model, geom) if geom >= 0 else None
+        if rgb is not None:
+            return rgb
+    return (0.55, 0.55, 0.55)
+
+
+def check_figure_path(out: str | os.PathLike, option: str = "--out") -> Path:
+    """Raise OptionError unless a figure can be written at ``out`` (known suffix, writable folder)."""
+    from weldcell.render import check_output_folder
+
+    out = Path(out)
+    if out.suffix.lower() not in FIGURE_SUFFIXES:
+        raise OptionError(
+            f"{option} {out}: a figure needs one of the suffixes {', '.join(FIGURE_SUFFIXES)}; "
+            f"e.g. {out.with_suffix('.png').name}"
+        )
+    folder = out.parent
+    if not folder.exists():
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OptionError(f"{option} {out}: cannot create folder {folder} ({exc.strerror or exc}); pick a writable path") from None
+    check_output_folder(out, option)
+    return out
 
 
 def read_returns(metrics_csv: str | os.PathLike, column: str = "return_total") -> np.ndarray:
@@ -78,7 +134,7 @@ def plot_reward_curves(
 ) -> Path:
     """Fig. 1B style: one line per run, mean over every ``block`` episodes, Savitzky-Golay smoothed."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120, layout="constrained")
     for k, (label, returns) in enumerate(curves.items()):
         x, means = block_mean(returns, block)
         color = f"C{k}"
@@ -88,19 +144,26 @@ def plot_reward_curves(
     ax.set_ylabel(f"cumulative reward (mean of {block} episodes)")
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="best", fontsize=8)
     return _save(fig, out)
 
 
 def plot_trajectories(
-    scene,
+    scene: Scene,
     trajectory: np.ndarray,
     out: str | os.PathLike,
     title: str = "",
     robot_names: Sequence[str] | None = None,
+    robot_colours: Sequence[Sequence[float]] | None = None,
 ) -> Path:
-    """Fig. 2 style: each robot's path (T+1, n, 2) over the arcs and obstacles of ``scene``."""
+    """Fig. 2 style: each robot's path (T+1, n, 2) over the arcs and obstacles of ``scene``.
+
+    Robots keep their video colours (``robot_colours``, default: from the scene
+    XML). The legend sits outside the cell, on the right, and explains the
+    start (square) and end (star) markers, the seams and the obstacles.
+    """
     plt = _pyplot()
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Circle, Rectangle
 
     trajectory = np.asarray(trajectory, float)
@@ -109,38 +172,58 @@ def plot_trajectories(
             f"trajectory has shape {trajectory.shape}; expected (steps+1, {len(scene.robots)}, 2) for {scene.label}"
         )
     names = list(robot_names or [r.name for r in scene.robots])
-    fig, ax = plt.subplots(figsize=(5.6, 5.6), dpi=120)
+    colours = list(robot_colours or scene_robot_colours(scene))
+    obstacle_rgb = scene_obstacle_colour(scene)
+    # Constrained layout makes room for the wrapped title and the outside legend.
+    fig, ax = plt.subplots(figsize=(7.4, 5.6), dpi=120, layout="constrained")
     ax.add_patch(Rectangle((-1, -1), 2, 2, fill=False, edgecolor="0.3", linewidth=1.5))
     for o in scene.obstacles:
-        ax.add_patch(Circle(tuple(o.center), o.radius_m, facecolor="0.55", edgecolor="0.2", zorder=2))
+        ax.add_patch(Circle(tuple(o.center), o.radius_m, facecolor=obstacle_rgb, edgecolor="0.25", alpha=0.85, zorder=2))
     for a in scene.arcs:
         ax.plot([a.start[0], a.end[0]], [a.start[1], a.end[1]], color="k", linewidth=4, alpha=0.35, solid_capstyle="round", zorder=1)
         ax.plot(*a.start, marker="o", color="k", markersize=4, zorder=3)
         mid = (np.asarray(a.start) + np.asarray(a.end)) / 2
         ax.annotate(f"arc {a.name}", mid, textcoords="offset points", xytext=(6, 6), fontsize=8)
     for i, name in enumerate(names):
-        color = ROBOT_COLORS[i % len(ROBOT_COLORS)]
+        color = tuple(colours[i][:3]) if i < len(colours) else f"C{i}"
         path = trajectory[:, i]
         ax.plot(path[:, 0], path[:, 1], color=color, linewidth=1.6, label=name, zorder=4)
-        ax.plot(*path[0], marker="s", color=color, markersize=7, zorder=5)
-        ax.plot(*path[-1], marker="*", color=color, markersize=10, zorder=5)
+        ax.plot(*path[0], marker="s", color=color, markersize=7, linestyle="none", zorder=5)
+        ax.plot(*path[-1], marker="*", color=color, markersize=11, markeredgecolor="k", markeredgewidth=0.5, linestyle="none", zorder=5)
     ax.set_xlim(-1.05, 1.05)
     ax.set_ylim(-1.05, 1.05)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(title or scene.label, fontsize=9)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(textwrap.fill(title or scene.label, 70), fontsize=9)
     ax.grid(alpha=0.2)
+    key = [
+        Line2D([], [], marker="s", color="0.35", markersize=7, linestyle="none", label="start"),
+        Line2D([], [], marker="*", color="0.35", markersize=11, markeredgecolor="k", markeredgewidth=0.5, linestyle="none", label="end"),
+        Line2D([], [], color="k", alpha=0.35, linewidth=4, label="seam (arc)"),
+        Line2D([], [], marker="o", color="k", markersize=4, linestyle="none", label="arc start"),
+        Line2D([], [], marker="o", color=obstacle_rgb, markeredgecolor="0.25", markersize=10, linestyle="none", label="obstacle"),
+    ]
+    handles, _ = ax.get_legend_handles_labels()
+    ax.legend(handles=handles + key, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8, frameon=False)
     return _save(fig, out)
 
 
 def _save(fig, out) -> Path:
-    """Lay out, write (creating the folder) and close a figure; returns the path."""
+    """Lay out, write (creating the folder) and close a figure; returns the path.
+
+    An unwritable path or an unknown format is an OptionError (one line), not a traceback.
+    """
     plt = _pyplot()
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
+    try:
+        if fig.get_layout_engine() is None:
+            fig.tight_layout()
+        out = check_figure_path(out)
+        fig.savefig(out)
+    except (OSError, ValueError) as exc:
+        if isinstance(exc, OptionError):
+            raise
+        raise OptionError(f"--out {out}: cannot write the figure ({' '.join(str(exc).split())}); pick a writable .png path") from None
+    finally:
+        plt.close(fig)
     return out

@@ -11,6 +11,15 @@ Everything drawn on top of the model (trails, robot markers, seam colours) is
 added to the ``mjvScene`` after ``mjv_updateScene``: the model itself, shared
 with the physics, is never modified (except for enlarging its offscreen
 framebuffer when a frame larger than the default 640x480 is asked for).
+
+Text (the step counter, the arcs-welded count and the colour legend) is not
+drawn by OpenGL: :class:`Overlay` rasterises it with FreeType (through
+matplotlib's bundled DejaVu Sans, no figure, no display) and blends it into
+the numpy frame, in the frame's corners (the black side bands of a 4:3 frame).
+
+Robot colours come from the scene XML (:func:`robot_colours`), and the plots
+of :mod:`weldcell.plotting` use the same function, so a robot has one colour
+in every picture.
 """
 
 from __future__ import annotations
@@ -18,8 +27,9 @@ from __future__ import annotations
 import atexit
 import os
 import re
+import tempfile
 import weakref
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -42,16 +52,22 @@ SEAM_RGBA: dict[int, tuple[float, float, float, float]] = {
     WELDED: (0.20, 0.85, 0.30, 1.0),  # green
 }
 
-# Trail and marker colours when robots do not have distinct colours of their own
-# (the bundled scenes share one "robot" material). Chosen apart from the seam colours
-# and the orange obstacles.
-_PALETTE = (
-    (0.20, 0.60, 0.95),
-    (0.90, 0.35, 0.85),
-    (0.30, 0.90, 0.90),
-    (0.60, 0.45, 1.00),
-    (1.00, 0.50, 0.60),
-    (0.55, 0.75, 1.00),
+# What the overlay's legend calls each seam colour.
+SEAM_LABELS: dict[int, str] = {UNWELDED: "to weld", IN_PROGRESS: "welding", WELDED: "welded"}
+
+# Robots whose XML gives no colour of their own (or repeats an earlier robot's, as a
+# shared class material does) take the first of these no other robot uses. Chosen apart
+# from the seam colours (yellow, white, green) and the obstacles' orange, and readable
+# on the dark floor of the video and on the white background of the plots.
+ROBOT_PALETTE: tuple[tuple[float, float, float], ...] = (
+    (0.20, 0.55, 0.95),  # blue
+    (0.85, 0.30, 0.80),  # magenta
+    (0.10, 0.70, 0.75),  # teal
+    (0.55, 0.40, 0.95),  # violet
+    (0.95, 0.45, 0.60),  # rose
+    (0.25, 0.35, 0.80),  # navy
+    (0.45, 0.75, 1.00),  # sky
+    (0.60, 0.25, 0.55),  # plum
 )
 _DEFAULT_GEOM_RGBA = np.array([0.5, 0.5, 0.5, 1.0], dtype=np.float32)
 
@@ -123,6 +139,31 @@ def _context_error(exc: BaseException) -> RenderError:
     return RenderError(f"offscreen OpenGL context failed with MUJOCO_GL={name} ({detail}): {fix}")
 
 
+def max_frame_px() -> int | None:
+    """The largest frame side, in pixels, the offscreen backend can render (None if it cannot be asked).
+
+    OpenGL caps the framebuffer (``GL_MAX_RENDERBUFFER_SIZE``, 16384 with
+    OSMesa); a larger frame fails with "framebuffer is not complete", which
+    would otherwise read like a broken install.
+    """
+    try:
+        from OpenGL import GL
+
+        try:
+            from mujoco.rendering.classic import gl_context
+        except ImportError:
+            from mujoco import gl_context  # type: ignore[no-redef]
+        context = gl_context.GLContext(16, 16)
+        try:
+            context.make_current()
+            viewport = GL.glGetIntegerv(GL.GL_MAX_VIEWPORT_DIMS)
+            return int(min(int(GL.glGetIntegerv(GL.GL_MAX_RENDERBUFFER_SIZE)), *(int(v) for v in viewport)))
+        finally:
+            context.free()
+    except Exception:  # no backend at all: the caller reports the context failure instead
+        return None
+
+
 def seam_geom_ids(model: mujoco.MjModel) -> list[int]:
     """Ids of the ``arc_<ID>_seam`` geoms, in arc order.
 
@@ -143,22 +184,72 @@ def robot_body_ids(model: mujoco.MjModel) -> list[int]:
     return [b for b in range(model.nbody) if _ROBOT_BODY.match(model.body(b).name)]
 
 
-def _geom_rgba(model: mujoco.MjModel, body_id: int) -> tuple[float, ...] | None:
-    """The colour a body's first geom is drawn in (its material's when the geom has none)."""
-    for geom_id in range(model.body_geomadr[body_id], model.body_geomadr[body_id] + model.body_geomnum[body_id]):
-        rgba = model.geom_rgba[geom_id].astype(np.float32)
-        if model.geom_matid[geom_id] >= 0 and np.allclose(rgba, _DEFAULT_GEOM_RGBA):
-            rgba = model.mat_rgba[model.geom_matid[geom_id]].astype(np.float32)
-        return tuple(round(float(c), 3) for c in rgba)
+def geom_colour(model: mujoco.MjModel, geom_id: int) -> tuple[float, float, float] | None:
+    """The RGB the XML gives a geom: its ``rgba``, else its material's; None if neither (MuJoCo's grey)."""
+    rgba = model.geom_rgba[geom_id].astype(np.float32)
+    if not np.allclose(rgba, _DEFAULT_GEOM_RGBA):
+        return tuple(round(float(c), 3) for c in rgba[:3])  # type: ignore[return-value]
+    if model.geom_matid[geom_id] >= 0:
+        return tuple(round(float(c), 3) for c in model.mat_rgba[model.geom_matid[geom_id]][:3])  # type: ignore[return-value]
     return None
 
 
+def _xml_rgba(model: mujoco.MjModel, body_id: int) -> tuple[float, float, float] | None:
+    """The colour the XML gives a body's first geom (see :func:`geom_colour`)."""
+    if model.body_geomnum[body_id] == 0:
+        return None
+    return geom_colour(model, int(model.body_geomadr[body_id]))
+
+
 def robot_colours(model: mujoco.MjModel) -> list[np.ndarray]:
-    """One RGBA per robot for its trail and marker: its own colour if all robots differ, else a palette."""
-    own = [_geom_rgba(model, b) for b in robot_body_ids(model)]
-    if None not in own and len(set(own)) == len(own):
-        return [np.array(c, dtype=np.float32) for c in own]  # type: ignore[arg-type]
-    return [np.array((*_PALETTE[i % len(_PALETTE)], 1.0), dtype=np.float32) for i in range(len(own))]
+    """One RGBA (float32, alpha 1) per robot, in robot order: the colour its XML gives it.
+
+    A robot's colour is its geom's ``rgba``, else its geom's material's ``rgba``
+    (``<geom material="robot_blue"/>``). A robot whose XML gives none, or the
+    same colour as an earlier robot (robots sharing one class material, as in
+    generated scenes), gets the first :data:`ROBOT_PALETTE` colour no robot
+    uses yet, so that every robot can be told apart. Video trails and markers
+    and every plot use this function.
+    """
+    chosen: list[np.ndarray] = []
+    for body_id in robot_body_ids(model):
+        rgb = _xml_rgba(model, body_id)
+        if rgb is None or any(np.allclose(rgb, c[:3], atol=0.02) for c in chosen):
+            rgb = _palette_colour(chosen)
+        chosen.append(np.array((*rgb, 1.0), dtype=np.float32))
+    return chosen
+
+
+def _palette_colour(taken: Sequence[np.ndarray]) -> tuple[float, float, float]:
+    """The first palette colour not (nearly) equal to one already taken; cycles when all are."""
+    for rgb in ROBOT_PALETTE:
+        if not any(np.linalg.norm(np.subtract(rgb, c[:3])) < 0.15 for c in taken):
+            return rgb
+    return ROBOT_PALETTE[len(taken) % len(ROBOT_PALETTE)]
+
+
+def real_time_fps(control_timestep_s: float) -> float:
+    """Video frames per second that play a rollout in real time: one frame per control step."""
+    if not control_timestep_s > 0:
+        raise OptionError(f"control_timestep_s={control_timestep_s}: must be positive to derive a frame rate")
+    return 1.0 / float(control_timestep_s)
+
+
+def _light_gain(model: mujoco.MjModel) -> np.ndarray:
+    """How much the lights brighten a surface facing up at the top camera, per RGB channel (>= 1).
+
+    MuJoCo's colour of a lit face is rgba x (ambient + diffuse x cos) summed over
+    the headlight (along the camera axis) and the lights; emission and specular
+    are zero on the markers.
+    """
+    gain = np.zeros(3)
+    if model.vis.headlight.active:
+        gain += np.asarray(model.vis.headlight.ambient) + np.asarray(model.vis.headlight.diffuse)
+    for i in range(model.nlight):
+        if model.light_active[i]:
+            facing = max(0.0, -float(model.light_dir[i][2]) / max(float(np.linalg.norm(model.light_dir[i])), 1e-9))
+            gain += np.asarray(model.light_ambient[i]) + np.asarray(model.light_diffuse[i]) * facing
+    return np.maximum(gain, 1.0).astype(np.float32)
 
 
 # Renderers still open at exit are closed by atexit, while PyOpenGL still works:
@@ -215,12 +306,21 @@ class SceneRenderer:
                 f"{[model.camera(i).name for i in range(model.ncam)]}"
             )
         # mujoco.Renderer refuses frames larger than the model's offscreen buffer.
-        model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), self.width)
-        model.vis.global_.offheight = max(int(model.vis.global_.offheight), self.height)
+        offscreen = (int(model.vis.global_.offwidth), int(model.vis.global_.offheight))
+        model.vis.global_.offwidth = max(offscreen[0], self.width)
+        model.vis.global_.offheight = max(offscreen[1], self.height)
         self._renderer: mujoco.Renderer | None = None
         try:
             self._renderer = mujoco.Renderer(model, self.height, self.width)
         except Exception as exc:  # the backends raise RuntimeError, ImportError, FatalError, ctypes errors
+            model.vis.global_.offwidth, model.vis.global_.offheight = offscreen  # the model is shared
+            limit = max_frame_px()
+            if limit is not None and max(self.width, self.height) > limit:
+                raise OptionError(
+                    f"--width {self.width} --height {self.height}: the frame is too large, MUJOCO_GL={backend()} "
+                    f"renders at most {limit} pixels per side; pass --width and --height of at most {limit} "
+                    "(e.g. 1920x1080)"
+                ) from None
             raise _context_error(exc) from exc
         self._mjv_camera = mujoco.MjvCamera()
         self._mjv_camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
@@ -228,12 +328,14 @@ class SceneRenderer:
         self._seams = np.asarray(seam_geom_ids(model), dtype=int)
         self._robots = robot_body_ids(model)
         self._robot_rgba = robot_colours(model)
+        self._overlay: Overlay | None = None
         self.trail_width_px = float(trail_width_px) if trail_width_px else max(2.0, self.height / 160)
         self.trail_z_m = float(trail_z_m)
         self.max_trail_points = int(max_trail_points)
         self.marker_radius_m = float(marker_radius_m)
         self.min_seam_radius_m = 0.5 * float(min_seam_px) * self.metres_per_pixel()
         self._eye3 = np.eye(3).ravel()
+        self._light_gain = _light_gain(model)
         _OPEN.add(self)
 
     def metres_per_pixel(self) -> float:
@@ -268,6 +370,7 @@ class SceneRenderer:
         data: mujoco.MjData,
         arc_status: np.ndarray | None = None,
         trails: list[np.ndarray] | None = None,
+        info: FrameInfo | None = None,
     ) -> np.ndarray:
         """One RGB frame, shape (height, width, 3), dtype uint8.
 
@@ -277,6 +380,9 @@ class SceneRenderer:
                 2 welded); seams are recoloured by it. None leaves the model's colours.
             trails: one (T, 2) array of past xy positions (m) per robot, drawn
                 as polylines in the robot's colour.
+            info: step, time and arcs welded, printed in the top-left corner with
+                the colour legend in the top-right one (:class:`Overlay`); None
+                draws no text.
         """
         if self._renderer is None:
             raise RenderError("SceneRenderer.render called after close(): create a new SceneRenderer")
@@ -289,12 +395,18 @@ class SceneRenderer:
         if self.marker_radius_m > 0:
             for index, body_id in enumerate(self._robots):
                 self._add_marker(scene, data.xpos[body_id], self._colour(index))
-        return self._renderer.render()
+        frame = self._renderer.render()
+        if info is not None:
+            if self._overlay is None:
+                names = [self._model.body(b).name for b in self._robots]
+                self._overlay = Overlay(self.width, self.height, names, self._robot_rgba)
+            self._overlay.draw(frame, info)
+        return frame
 
     def _colour(self, index: int) -> np.ndarray:
         if index < len(self._robot_rgba):
             return self._robot_rgba[index]
-        return np.array((*_PALETTE[index % len(_PALETTE)], 1.0), dtype=np.float32)
+        return np.array((*_palette_colour(self._robot_rgba), 1.0), dtype=np.float32)
 
     def _style_seams(self, scene: mujoco.MjvScene, arc_status: np.ndarray | None) -> None:
         """Recolour seams by status and thicken thin ones, in the scene only (the model is untouched)."""
@@ -355,8 +467,12 @@ class SceneRenderer:
             return
         pos = np.array([xpos[0], xpos[1], self.trail_z_m])
         size = np.array([self.marker_radius_m, self.marker_radius_m, 0.001])
-        colour = np.array([rgba[0], rgba[1], rgba[2], 0.8], dtype=np.float32)
+        # The disc is lit (the bundled lights add up to 1.6x): divide the light out so it
+        # shows the robot's own colour, as the unlit trail lines and the plots do.
+        rgb = np.clip(np.asarray(rgba[:3], np.float32) / self._light_gain, 0, 1)
+        colour = np.array([*rgb, 0.85], dtype=np.float32)
         mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CYLINDER, size, pos, self._eye3, colour)
+        geom.specular = geom.shininess = geom.reflectance = 0.0
         geom.category = mujoco.mjtCatBit.mjCAT_DECOR
 
     def close(self) -> None:
@@ -379,15 +495,250 @@ class SceneRenderer:
             pass
 
 
+# --- text overlay -----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FrameInfo:
+    """What the overlay prints on a frame of a rollout."""
+
+    step: int
+    """Control steps taken so far (0 for the start state)."""
+    step_limit: int
+    """The episode's time limit, control steps."""
+    control_timestep_s: float
+    """Seconds of simulated time per control step."""
+    arcs_welded: int
+    """Arcs welded so far."""
+    n_arcs: int
+    """Arcs in the scene."""
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time of the frame, seconds."""
+        return self.step * self.control_timestep_s
+
+
+class _Font:
+    """Text to alpha masks with FreeType through matplotlib's ``ft2font``, cached per string.
+
+    No figure is made: one line costs well under a millisecond, which keeps the
+    overlay cheap next to the GL frame itself.
+    """
+
+    def __init__(self, size_px: int) -> None:
+        import matplotlib
+        from matplotlib.ft2font import FT2Font
+
+        # matplotlib ships DejaVu Sans, so every install draws the same glyphs.
+        self._font = FT2Font(str(Path(matplotlib.get_data_path(), "fonts", "ttf", "DejaVuSans.ttf")))
+        self._font.set_size(size_px, 72)  # points at 72 dpi are pixels
+        em = float(self._font.units_per_EM)
+        self.ascent_px = round(self._font.ascender / em * size_px)
+        self.line_px = round(self._font.height / em * size_px)
+        self._cache: dict[str, tuple[np.ndarray, int]] = {}
+
+    def mask(self, text: str) -> tuple[np.ndarray, int]:
+        """(alpha in [0, 1], shape (h, w); rows from the mask's top down to the baseline)."""
+        if text not in self._cache:
+            if len(self._cache) > 512:  # step counters change every frame: keep the cache bounded
+                self._cache.clear()
+            self._font.set_text(text, 0.0)
+            self._font.draw_glyphs_to_bitmap(antialiased=True)
+            alpha = np.asarray(self._font.get_image(), dtype=np.float32) / 255.0
+            descent = round(self._font.get_descent() / 64)
+            self._cache[text] = (alpha, alpha.shape[0] - descent)
+        return self._cache[text]
+
+    def width(self, text: str) -> int:
+        return self.mask(text)[0].shape[1] if text else 0
+
+
+class _Layer:
+    """A premultiplied RGBA patch to paint on and then blend into frames."""
+
+    def __init__(self, height: int, width: int) -> None:
+        self.rgb = np.zeros((height, width, 3), np.float32)  # premultiplied by alpha
+        self.alpha = np.zeros((height, width), np.float32)
+
+    def copy(self) -> _Layer:
+        layer = _Layer(0, 0)
+        layer.rgb, layer.alpha = self.rgb.copy(), self.alpha.copy()
+        return layer
+
+    def paint(self, top: int, left: int, mask: np.ndarray, rgb: Sequence[float]) -> None:
+        """Paint ``rgb`` (0..1) through ``mask`` (alpha, (h, w)) with its top-left corner at (top, left)."""
+        h, w = self.alpha.shape
+        t0, l0, t1, l1 = max(top, 0), max(left, 0), min(top + mask.shape[0], h), min(left + mask.shape[1], w)
+        if t0 >= t1 or l0 >= l1:
+            return
+        m = mask[t0 - top : t1 - top, l0 - left : l1 - left]
+        self.rgb[t0:t1, l0:l1] = np.asarray(rgb[:3], np.float32) * m[..., None] + self.rgb[t0:t1, l0:l1] * (1 - m[..., None])
+        self.alpha[t0:t1, l0:l1] = m + self.alpha[t0:t1, l0:l1] * (1 - m)
+
+    def text(self, font: _Font, baseline: int, left: int, text: str, rgb: Sequence[float]) -> None:
+        mask, above = font.mask(text)
+        self.paint(baseline - above, left, mask, rgb)
+
+    def blend_into(self, frame: np.ndarray, top: int, left: int) -> None:
+        h, w = self.alpha.shape
+        region = frame[top : top + h, left : left + w]
+        a = self.alpha[: region.shape[0], : region.shape[1], None]
+        region[:] = (region * (1 - a) + self.rgb[: region.shape[0], : region.shape[1]] * 255 + 0.5).astype(np.uint8)
+
+
+def _disc(diameter: int) -> np.ndarray:
+    """An antialiased disc mask, (diameter, diameter)."""
+    r = diameter / 2
+    yy, xx = np.mgrid[:diameter, :diameter] + 0.5
+    return np.clip(r - np.hypot(xx - r, yy - r) + 0.5, 0, 1).astype(np.float32)
+
+
+class Overlay:
+    """Step counter, arcs-welded count and colour legend, blended into RGB frames.
+
+    Top-left: ``step k/limit``, the simulated time and ``arcs w/m``. Top-right:
+    the legend: what each seam colour means (:data:`SEAM_LABELS`) and each
+    robot's name in its colour. Both sit on a translucent dark panel; in a 4:3
+    frame of the square cell they fall in the empty side bands. Frames under
+    200 rows get the counter only: a legend would hide most of the cell.
+
+    Args:
+        width: frame width in pixels.
+        height: frame height in pixels.
+        robot_names: the robots' names, in robot order.
+        robot_rgba: the robots' colours (:func:`robot_colours`), in robot order.
+        font_px: text size in pixels (None: 1/48 of the frame height, at least 9).
+    """
+
+    _BACKDROP_RGBA = (0.0, 0.0, 0.0, 0.55)
+    _TEXT_RGB = (0.93, 0.93, 0.93)
+    _HEADING_RGB = (0.65, 0.67, 0.70)
+
+    def __init__(
+        self,
+        width: int,
+        height: int,
+        robot_names: Sequence[str],
+        robot_rgba: Sequence[np.ndarray],
+        font_px: int | None = None,
+    ) -> None:
+        self.width, self.height = int(width), int(height)
+        size = int(font_px) if font_px else max(9, round(self.height / 48))
+        self._font = _Font(size)
+        self._pad = max(3, round(size * 0.5))
+        self._line = max(self._font.line_px, size + 2)
+        self._names = list(robot_names)
+        self._rgba = [np.asarray(c, np.float32) for c in robot_rgba]
+        self._legend = self._build_legend() if self.height >= 200 else None
+        self._counter_key: tuple[int, int, float] | None = None
+        self._counter: _Layer | None = None
+
+    def _status_lines(self, info: FrameInfo) -> list[str]:
+        dt = float(info.control_timestep_s)
+        decimals = next((d for d in (1, 2, 3) if abs(round(dt, d) - dt) < 1e-9), 3)
+        return [
+            f"step {info.step}/{info.step_limit}",
+            f"t {info.time_s:.{decimals}f} s",
+            f"arcs {info.arcs_welded}/{info.n_arcs}",
+        ]
+
+    def _panel(self, lines: int, width: int) -> _Layer:
+        layer = _Layer(2 * self._pad + lines * self._line, width + 2 * self._pad)
+        layer.paint(0, 0, np.full(layer.alpha.shape, self._BACKDROP_RGBA[3], np.float32), self._BACKDROP_RGBA)
+        return layer
+
+    def _build_legend(self) -> _Layer:
+        font, pad, line = self._font, self._pad, self._line
+        swatch = round(line * 1.1)
+        gap = round(line * 0.35)
+        labels = [SEAM_LABELS[s] for s in (UNWELDED, IN_PROGRESS, WELDED)]
+        # Long robot names are cut so the legend stays in the frame's side band.
+        max_text = max(font.width("welding") * 2, font.width("robot_00"))
+        names = [self._fit(n, max_text) for n in self._names]
+        # A big cell lists the first robots only, so the legend stays within the frame.
+        fits = max(1, (self.height - 2 * pad) // line - 2 - len(labels) - 1)
+        more = f"+{len(names) - fits} more" if len(names) > fits else None
+        names = names[:fits]
+        inner = swatch + gap + max(font.width(t) for t in [*labels, *names, "seams", "robots", more or ""])
+        layer = self._panel(2 + len(labels) + len(names) + (more is not None), inner)
+        baseline = pad + font.ascent_px + (line - font.line_px) // 2
+        layer.text(font, baseline, pad, "seams", self._HEADING_RGB)
+        thickness = max(2, round(line * 0.3))
+        for status, label in zip((UNWELDED, IN_PROGRESS, WELDED), labels):
+            baseline += line
+            bar = np.ones((thickness, swatch), np.float32)
+            layer.paint(baseline - font.ascent_px // 2 - thickness // 2, pad, bar, SEAM_RGBA[status])
+            layer.text(font, baseline, pad + swatch + gap, label, self._TEXT_RGB)
+        baseline += line
+        layer.text(font, baseline, pad, "robots", self._HEADING_RGB)
+        dot = _disc(max(4, round(line * 0.7)))
+        for name, rgba in zip(names, self._rgba):
+            baseline += line
+            top = baseline - font.ascent_px // 2 - dot.shape[0] // 2
+            layer.paint(top, pad + (swatch - dot.shape[1]) // 2, dot, rgba)
+            layer.text(font, baseline, pad + swatch + gap, name, rgba[:3])
+        if more is not None:
+            layer.text(font, baseline + line, pad + swatch + gap, more, self._HEADING_RGB)
+        return layer
+
+    def _fit(self, text: str, width_px: int) -> str:
+        if self._font.width(text) <= width_px:
+            return text
+        while len(text) > 1 and self._font.width(text + "…") > width_px:
+            text = text[:-1]
+        return text + "…"
+
+    def _counter_panel(self, info: FrameInfo) -> _Layer:
+        """The backdrop of the counter, sized for the longest values it will print (so it does not jitter)."""
+        key = (info.step_limit, info.n_arcs, float(info.control_timestep_s))
+        if self._counter is None or self._counter_key != key:
+            widest = FrameInfo(info.step_limit, info.step_limit, info.control_timestep_s, info.n_arcs, info.n_arcs)
+            width = max(self._font.width(t) for t in self._status_lines(widest))
+            self._counter, self._counter_key = self._panel(3, width), key
+        return self._counter
+
+    def draw(self, frame: np.ndarray, info: FrameInfo) -> np.ndarray:
+        """Blend the overlay into ``frame`` ((height, width, 3) uint8, in place); returns it."""
+        if frame.shape[:2] != (self.height, self.width):
+            raise OptionError(f"frame of shape {frame.shape} does not match the overlay's {(self.height, self.width)}")
+        layer = self._counter_panel(info).copy()
+        baseline = self._pad + self._font.ascent_px + (self._line - self._font.line_px) // 2
+        for text in self._status_lines(info):
+            layer.text(self._font, baseline, self._pad, text, self._TEXT_RGB)
+            baseline += self._line
+        layer.blend_into(frame, 0, 0)
+        if self._legend is not None:
+            self._legend.blend_into(frame, 0, max(0, self.width - self._legend.alpha.shape[1]))
+        return frame
+
+
+def check_output_folder(path: Path, option: str = "--out") -> None:
+    """Raise OptionError unless a file can be created beside ``path`` (its folder exists and is writable).
+
+    A probe file is created and removed: permission bits do not tell (root
+    passes ``os.access`` on ``/proc``, where nothing can be created).
+    """
+    if path.is_dir():
+        raise OptionError(f"{option} {path}: is a folder; give a file name inside it")
+    if not path.parent.is_dir():
+        raise OptionError(f"{option} {path}: folder {path.parent} does not exist; create it first")
+    try:
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", suffix=".probe"):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise OptionError(f"{option} {path}: cannot create a file in {path.parent} ({reason}); pick a writable folder") from None
+
+
 def check_video_path(path: Path, width: int, height: int) -> None:
     """Raise OptionError unless ``path`` can take an H.264 MP4 of ``width`` x ``height``."""
     if path.suffix.lower() != ".mp4":
         raise OptionError(f"--out {path}: the video is written as H.264 MP4; give a path ending in .mp4")
-    if not path.parent.is_dir():
-        raise OptionError(f"--out {path}: folder {path.parent} does not exist; create it first")
     if width % 2 or height % 2:
         # yuv420p (what players expect) needs even sizes.
         raise OptionError(f"--width {width} --height {height}: H.264 video needs even sizes; use e.g. 640x480")
+    check_output_folder(path)
 
 
 class VideoWriter:
@@ -425,34 +776,29 @@ class VideoWriter:
         """Add one (height, width, 3) uint8 frame."""
         if frame.shape[:2] != self._size:
             raise OptionError(f"frame of shape {frame.shape} does not match the video's {self._size}")
-        self._writer.append_data(frame)
+        try:
+            self._writer.append_data(frame)
+        except (OSError, RuntimeError) as exc:  # ffmpeg exited: disk full, folder gone, ...
+            raise self._failed(exc) from None
         self.frames += 1
 
     def close(self) -> None:
         """Finish the file (writes the MP4 index)."""
-        self._writer.close()
+        try:
+            self._writer.close()
+        except (OSError, RuntimeError) as exc:
+            raise self._failed(exc) from None
+
+    def _failed(self, exc: BaseException) -> RenderError:
+        # ffmpeg's own stderr is long; its first line of Python error is enough here.
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return RenderError(f"--out {self.path}: ffmpeg could not write the video ({detail}); check the folder and free space")
 
     def __enter__(self) -> VideoWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike[str], fps: float = 10.0) -> int:
-    """Write an iterable of equally sized RGB uint8 frames to ``path`` (MP4). Returns the frame count."""
-    writer: VideoWriter | None = None
-    try:
-        for frame in frames:
-            if writer is None:
-                writer = VideoWriter(path, fps, frame.shape[1], frame.shape[0])
-            writer.append(frame)
-    finally:
-        if writer is not None:
-            writer.close()
-    if writer is None:
-        raise OptionError(f"no frames to write to {path}: the rollout produced none")
-    return writer.frames
 
 
 # --- stills and rollouts ---------------------------------------------------------
@@ -503,6 +849,8 @@ class RolloutVideo:
     """Arcs in the scene."""
     backend: str
     """OpenGL backend that drew the frames."""
+    fps: float
+    """Frames per second of the video (real time: 1 / control_timestep_s, unless asked otherwise)."""
 
 
 def record_rollout(
@@ -511,67 +859,82 @@ def record_rollout(
     out: str | os.PathLike[str],
     *,
     seed: int | None = None,
-    fps: float = 10.0,
+    fps: float | None = None,
     width: int = 640,
     height: int = 480,
     max_steps: int | None = None,
     hold_last_s: float = 0.0,
-    progress: Callable[[int], None] | None = None,
+    overlay: bool = True,
+    progress: Callable[[int, int], None] | None = None,
 ) -> RolloutVideo:
     """Roll ``policy`` out in a weldcell PettingZoo env and write the top view to an MP4.
 
     One frame for the start state and one per control step; seams are coloured
-    by weld status and each robot's path so far is drawn as a trail.
+    by weld status, each robot's path so far is drawn as a trail, and the
+    overlay prints the step, the time and the arcs welded with a colour legend.
 
     Args:
         env: a :func:`weldcell.parallel_env` (its ``physics`` and ``task`` are read).
         policy: anything with ``reset(env)`` and ``act(observations) -> {agent: (2,) force}``.
         out: the MP4 path; its folder must exist.
         seed: passed to ``env.reset``.
-        fps: video frames per second (10 = real time at the 0.1 s control step).
+        fps: video frames per second (None: :func:`real_time_fps` of the task's
+            control step, so one second of video is one second of simulated time).
         width: frame width in pixels (even).
         height: frame height in pixels (even).
         max_steps: stop after this many control steps (None: until the episode ends).
         hold_last_s: repeat the final frame this long, so the end state can be seen.
-        progress: called with 1 after every control step (e.g. ``tqdm.update``).
+        overlay: print the step counter, arcs welded and legend (:class:`Overlay`).
+        progress: called after every control step with (steps done, steps
+            expected): expected is the time limit (or ``max_steps``) until the
+            episode ends, then the steps it really took, so a progress bar ends full.
     """
     if max_steps is not None and max_steps < 1:
         raise OptionError(f"--max-steps {max_steps}: simulate at least one step")
     if hold_last_s < 0:
         raise OptionError(f"--hold {hold_last_s}: seconds to hold the last frame must be >= 0")
+    physics, task = env.physics, env.task
+    config = task.config
+    fps = real_time_fps(config.control_timestep_s) if fps is None else float(fps)
+    if not fps > 0:
+        raise OptionError(f"--fps {fps}: frames per second must be positive")
     path = Path(out)
     check_video_path(path, width, height)
-    physics, task = env.physics, env.task
+    expected = config.time_limit_steps if max_steps is None else min(max_steps, config.time_limit_steps)
     renderer = SceneRenderer(physics.model.ptr, width, height)
     try:
         observations, _ = env.reset(seed=seed)
         policy.reset(env)
         trails: list[list[np.ndarray]] = [[p.copy()] for p in physics.robot_positions()]
 
-        def frame() -> np.ndarray:
+        def frame(step: int) -> np.ndarray:
+            status = np.asarray(task.state.arc_status)
+            info = FrameInfo(step, config.time_limit_steps, config.control_timestep_s, int(np.sum(status == WELDED)), len(status))
             return renderer.render(
                 physics.data.ptr,
-                arc_status=np.asarray(task.state.arc_status),
+                arc_status=status,
                 trails=[np.asarray(t) for t in trails],
+                info=info if overlay else None,
             )
 
         steps = 0
         with VideoWriter(path, fps, width, height) as video:
-            last = frame()
+            last = frame(0)
             video.append(last)
             while env.agents and (max_steps is None or steps < max_steps):
                 observations, *_ = env.step(policy.act(observations))
                 steps += 1
                 for trail, p in zip(trails, physics.robot_positions()):
                     trail.append(p.copy())
-                last = frame()
+                last = frame(steps)
                 video.append(last)
                 if progress is not None:
-                    progress(1)
+                    # The episode ended before the limit: the total becomes what it took.
+                    progress(steps, expected if env.agents else steps)
             for _ in range(round(hold_last_s * fps)):
                 video.append(last)
             frames = video.frames
     finally:
         renderer.close()
     status = np.asarray(task.state.arc_status)
-    return RolloutVideo(path, frames, steps, int(np.sum(status == WELDED)), len(status), backend())
+    return RolloutVideo(path, frames, steps, int(np.sum(status == WELDED)), len(status), backend(), fps)

@@ -39,23 +39,39 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_rewards(args: argparse.Namespace) -> int:
-    from weldcell.plotting import plot_reward_curves, read_returns
+    from weldcell.plotting import check_figure_path, plot_reward_curves, read_returns
 
+    check_figure_path(args.out)  # before reading the runs: an unwritable --out is one line
     labels = args.labels.split(",") if args.labels else [p.name if p.is_dir() else p.parent.name for p in args.runs]
     if len(labels) != len(args.runs):
         raise OptionError(f"--labels has {len(labels)} names for {len(args.runs)} runs; give one per run")
+    if len(set(labels)) < len(labels):
+        if args.labels:
+            raise OptionError(f"--labels {args.labels}: a name repeats, so one curve would hide another; give distinct names")
+        labels = [str(p) for p in args.runs]  # folders of the same name (runs/a/run, runs/b/run): the full paths tell them apart
     curves = {label: read_returns(run) for label, run in zip(labels, args.runs)}
     out = plot_reward_curves(curves, args.out, block=args.block, window=args.window)
     print(f"reward curves written to {out}")
     return 0
 
 
-def trajectory_figures(checkpoint, policy, scenes, out_dir: Path, seed=0, task_overrides=None, device="auto") -> list[Path]:
+def trajectory_figures(
+    checkpoint: Path | None,
+    policy: str | None,
+    scenes: list[str] | None,
+    out_dir: Path,
+    seed: int = 0,
+    task_overrides: dict | None = None,
+    device: str = "auto",
+) -> list[Path]:
     """One deterministic episode per scene, drawn to ``out_dir/trajectories_<scene>.png``."""
-    from weldcell.cli.evaluate import _stem, run_evaluation
-    from weldcell.plotting import plot_trajectories
+    from weldcell.cli.evaluate import run_evaluation
+    from weldcell.plotting import check_figure_path, plot_trajectories, scene_stem
     from weldcell.scene import load_scene
 
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OptionError(f"--out {out_dir}: is a file; trajectories --out takes a folder for trajectories_<scene>.png")
+    check_figure_path(out_dir / "trajectories.png")  # before the episodes: an unwritable folder is one line
     written = []
     for scene in scenes or [None]:
         evaluation = run_evaluation(checkpoint, policy, scene, 1, seed, task_overrides, device, progress=False, record_trajectories=True)
@@ -68,7 +84,7 @@ def trajectory_figures(checkpoint, policy, scenes, out_dir: Path, seed=0, task_o
         contacts = "no contact" if not (episode.obstacle_collision or episode.robot_collision) else (
             f"{episode.obstacle_contact_steps} obstacle / {episode.robot_contact_steps} robot contact steps"
         )
-        name = _stem(evaluation.scene)
+        name = scene_stem(evaluation.scene)
         title = f"{name}: {status}, {contacts}, path {sum(episode.path_length_m):.2f} m"
         written.append(plot_trajectories(load_scene(evaluation.scene), episode.trajectory, out_dir / f"trajectories_{name}.png", title))
     return written

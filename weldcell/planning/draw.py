@@ -8,19 +8,23 @@ from weldcell.errors import OptionError
 from weldcell.planning.plan import Plan, inflated_obstacles
 from weldcell.scene import WORKSPACE_HALF_M, Scene
 
-ROBOT_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
-
 
 def draw_plan(plan: Plan, scene: Scene, out: str | Path, dpi: int = 150) -> Path:
-    """Write a top-down PNG (or any format matplotlib knows by suffix) of ``plan`` on ``scene``."""
+    """Write a top-down PNG (or any format matplotlib knows by suffix) of ``plan`` on ``scene``.
+
+    Each robot is drawn in its colour from the scene XML, as in the video and the other plots.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Rectangle
 
+    from weldcell.plotting import scene_robot_colours
+
     out = Path(out)
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    colours = [tuple(c[:3]) for c in scene_robot_colours(scene)]
+    fig, ax = plt.subplots(figsize=(7.6, 6.4), layout="constrained")
     w = WORKSPACE_HALF_M
     ax.add_patch(Rectangle((-w, -w), 2 * w, 2 * w, fill=False, lw=2, color="0.3"))
     radius = scene.robots[0].radius_m
@@ -33,7 +37,7 @@ def draw_plan(plan: Plan, scene: Scene, out: str | Path, dpi: int = 150) -> Path
         ax.annotate("", xy=tuple(a.end), xytext=tuple(a.start), arrowprops=dict(arrowstyle="-|>", lw=2.5, color="goldenrod"))
         ax.annotate(f"arc {a.name}", tuple((a.start + a.end) / 2), textcoords="offset points", xytext=(4, 4), fontsize=8)
     for route in plan.routes:
-        color = ROBOT_COLORS[route.robot_index % len(ROBOT_COLORS)]
+        color = colours[route.robot_index] if route.robot_index < len(colours) else f"C{route.robot_index}"
         ax.plot(*route.start, "o", color=color, ms=7)
         ax.annotate(route.robot, route.start, textcoords="offset points", xytext=(4, -10), fontsize=8, color=color)
         for k, leg in enumerate(route.legs):
@@ -52,7 +56,8 @@ def draw_plan(plan: Plan, scene: Scene, out: str | Path, dpi: int = 150) -> Path
         fontsize=9,
     )
     if plan.routes:
-        ax.legend(loc="upper right", fontsize=7)
+        # Outside the cell: inside, it hides whatever sits in that corner.
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=7, frameon=False)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=dpi, bbox_inches="tight")
