@@ -2,7 +2,7 @@
 # Sets up weldcell on a fresh Debian 12 machine (as root) or reuses what is there:
 #   1. the system libraries MuJoCo's headless renderer needs (OSMesa, EGL as fallback),
 #   2. a virtual environment in .venv with the CPU build of torch pinned first,
-#   3. the project itself, editable, with its test and benchmark extras.
+#   3. the project itself, editable, with its test, benchmark and ecosystem-client extras.
 # Safe to run again: each step is skipped when it is already done.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -32,6 +32,8 @@ stamp=.venv/.weldcell-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     echo "setup: installing torch==2.13.0 (CPU) and weldcell into .venv"
     .venv/bin/python -m pip install -q --disable-pip-version-check "torch==2.13.0"
-    .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev,bench]"
+    # The constraint keeps torch at the CPU build whatever a client library (torchrl) asks for.
+    echo "torch==2.13.0" > .venv/torch-constraint.txt
+    .venv/bin/python -m pip install -q --disable-pip-version-check -c .venv/torch-constraint.txt -e ".[dev,bench,clients]"
     touch "$stamp"
 fi

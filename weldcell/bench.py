@@ -30,6 +30,7 @@ import os
 import platform
 import pstats
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -215,13 +216,22 @@ MPE_MAX_CYCLES = 200
 """MPE episodes are cut at weldcell's episode length (MPE's default is 25), so both reset as often."""
 
 
+MPE2_VERSIONS = ">=1.2,<2"
+"""mpe2 releases whose ``simple_spread_v4`` this bench was run against (1.2.0; the ``bench`` extra pins them)."""
+
+
 def mpe_case(seed: int) -> Case | str:
-    """PettingZoo MPE simple_spread (N=3, continuous), or a message when mpe2 is not installed."""
+    """PettingZoo MPE simple_spread (N=3, continuous), or why it cannot run: not installed, or the import's real error."""
+    install = f"install it with pip install 'weldcell[bench]' (mpe2{MPE2_VERSIONS})"
     try:
-        from mpe2 import simple_spread_v3
-    except ImportError:
-        return "MPE2 simple_spread skipped: mpe2 is not installed (pip install 'weldcell[bench]')"
-    env = simple_spread_v3.parallel_env(N=3, continuous_actions=True, max_cycles=MPE_MAX_CYCLES)
+        from mpe2 import simple_spread_v4
+    except ImportError as exc:
+        if isinstance(exc, ModuleNotFoundError) and exc.name == "mpe2":
+            return f"MPE2 simple_spread skipped: mpe2 is not installed; {install}"
+        version = getattr(sys.modules.get("mpe2"), "__version__", "unknown version")
+        # Installed but broken or too old/new (older mpe2 releases had simple_spread_v3): say what failed.
+        return f"MPE2 simple_spread skipped: importing mpe2 ({version}) failed: {type(exc).__name__}: {exc}; {install}"
+    env = simple_spread_v4.parallel_env(N=3, continuous_actions=True, max_cycles=MPE_MAX_CYCLES)
     env.reset(seed=seed)
     run = _parallel_runner(env, _parallel_actions(env, seed), seed)
     return Case("MPE2 simple_spread (N=3, continuous)", run, "peer", f"max_cycles={MPE_MAX_CYCLES}")

@@ -6,6 +6,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from weldcell.actions import validate_forces
 from weldcell.envs._common import CellAdapter
 
 
@@ -13,8 +14,16 @@ class WeldCellEnv(CellAdapter, gymnasium.Env):
     """One agent controlling every robot.
 
     Observation: all robots' local observations, flattened (n * obs_dim,).
-    Action: (2n,) forces (ux, uy) per robot in scene order, in [-1, 1].
+    Action: real numbers of shape exactly (2n,): forces (ux, uy) per robot in scene
+    order, clipped to [-1, 1]. An (n, 2) array is refused (it is not the action
+    space's shape; ``.reshape(-1)`` it), and so are complex numbers, strings, NaN
+    and inf (:class:`~weldcell.errors.ActionError`).
     Reward: the sum of the robots' rewards (eq. 2); ``info["rewards"]`` has them per robot.
+
+    The registered spec's ``max_episode_steps`` is 200, the default ``time_limit_steps``;
+    for a longer task time limit give ``gymnasium.make`` the same ``max_episode_steps``,
+    since gymnasium's ``TimeLimit`` wrapper ends the episode at the smaller of the two.
+    ``metadata["render_fps"]`` is per instance: 1 / ``control_timestep_s``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -41,13 +50,17 @@ class WeldCellEnv(CellAdapter, gymnasium.Env):
         super().reset(seed=seed)
         self._seed(seed)
         timestep = self.environment.reset()
+        self._needs_reset = False
         self._record_trails(reset=True)
         return timestep.observation["local"].reshape(-1), self._info()
 
     def step(self, action):
-        timestep = self.environment.step(action)
+        self._check_running()
+        forces = validate_forces(action, [(2 * self.n_robots,)])
+        timestep = self.environment.step(forces)
         self._record_trails()
         terminated = bool(timestep.last() and timestep.discount == 0.0)
         truncated = bool(timestep.last() and not terminated)
+        self._needs_reset = bool(timestep.last())
         reward = float(np.sum(timestep.reward))
         return timestep.observation["local"].reshape(-1), reward, terminated, truncated, self._info(timestep.reward)

@@ -6,7 +6,8 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from weldcell.envs._common import CellAdapter
+from weldcell.actions import validate_forces
+from weldcell.envs._common import CellAdapter, time_limit_options
 from weldcell.errors import ActionError
 
 
@@ -15,12 +16,18 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
 
     ``terminations`` are all True when every arc is welded (a real terminal
     state); ``truncations`` are all True at the time limit (bootstrap through).
+
+    Actions: a dict with one entry per live agent, each real numbers of shape
+    exactly (2,) = (ux, uy), clipped to [-1, 1]; anything else raises
+    :class:`~weldcell.errors.ActionError`. ``max_cycles`` is PettingZoo's name for
+    the task option ``time_limit_steps`` (give one of them). ``metadata["render_fps"]``
+    is per instance: 1 / ``control_timestep_s``.
     """
 
     metadata = {"name": "weldcell_v0", "render_modes": ["rgb_array"], "render_fps": 10, "is_parallelizable": True}
 
-    def __init__(self, scene="paper", render_mode: str | None = None, **task_options) -> None:
-        self._init_cell(scene, render_mode, task_options)
+    def __init__(self, scene="paper", render_mode: str | None = None, max_cycles: int | None = None, **task_options) -> None:
+        self._init_cell(scene, render_mode, time_limit_options(task_options, max_cycles))
         self.possible_agents = [r.name for r in self.scene.robots]
         self.agents = self.possible_agents[:]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
@@ -36,6 +43,15 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
 
     def action_space(self, agent: str) -> spaces.Box:
         return self.action_spaces[agent]
+
+    @property
+    def group_map(self) -> dict[str, list[str]]:
+        """All robots in one group, ``{"robot": agents}``: TorchRL's ``PettingZooWrapper(env, group_map=env.group_map)``.
+
+        TorchRL groups only names of the form ``name_<int>`` by itself, so a scene
+        with named robots (``robot_a``, ``robot_b``) would get one group per robot.
+        """
+        return {"robot": list(self.possible_agents)}
 
     def state(self) -> np.ndarray:
         """Every robot's local observation, concatenated in agent order."""
@@ -59,23 +75,24 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         self._seed(seed)
         timestep = self.environment.reset()
+        self._needs_reset = False
         self.agents = self.possible_agents[:]
         self._local = timestep.observation["local"]
         self._record_trails(reset=True)
         return dict(zip(self.agents, self._local)), self.robot_infos()
 
     def step(self, actions: dict[str, np.ndarray]):
-        if not self.agents:
-            raise ActionError("step() after the episode ended; call reset() first")
+        self._check_running()
+        if not isinstance(actions, dict):
+            raise ActionError(
+                f"actions is a {type(actions).__name__}; expected a dict {{agent: (2,) force}} for {', '.join(self.agents)}"
+            )
         forces = self._forces
         for agent, action in actions.items():
             i = self._index.get(agent)
             if i is None:
                 raise ActionError(f"action for unknown agent {agent!r}; the agents are {', '.join(self.possible_agents)}")
-            shape = action.shape if isinstance(action, np.ndarray) else np.shape(action)
-            if shape != (2,):
-                raise ActionError(f"action for {agent} has shape {shape}; expected (2,) = (ux, uy) in [-1, 1]")
-            forces[i] = action
+            forces[i] = validate_forces(action, [(2,)], what=f"action for {agent}")
         if len(actions) != self.n_robots:
             missing = [a for a in self.agents if a not in actions]
             raise ActionError(f"no action for {', '.join(missing)}; give every live agent a (2,) force")
@@ -87,10 +104,12 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
         terminated = ended and timestep.discount == 0.0
         truncated = ended and not terminated
         observations = dict(zip(agents, self._local))
-        reward = dict(zip(agents, timestep.reward.tolist()))
+        # A team reward (one scalar) goes to every robot.
+        reward = dict(zip(agents, np.broadcast_to(timestep.reward, (self.n_robots,)).tolist()))
         terminations = dict.fromkeys(agents, terminated)
         truncations = dict.fromkeys(agents, truncated)
         infos = self.robot_infos()
         if ended:
             self.agents = []
+            self._needs_reset = True
         return observations, reward, terminations, truncations, infos
