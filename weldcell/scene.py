@@ -180,6 +180,43 @@ class Scene:
     def compile(self) -> mujoco.MjModel:
         return self.spec.compile()
 
+    # A MjSpec cannot be pickled: copy.deepcopy copies it (exact), pickle (SuperSuit's and Ray's
+    # worker processes) sends it as MJCF text, whose numbers MuJoCo writes with 6 significant
+    # digits; robots, arcs and obstacles travel exactly either way.
+    def __deepcopy__(self, memo: dict) -> Scene:
+        import copy
+        import dataclasses
+
+        return Scene(**{
+            f.name: self.spec.copy() if f.name == "spec" else copy.deepcopy(getattr(self, f.name), memo)
+            for f in dataclasses.fields(self)
+        })
+
+    def __getstate__(self) -> dict:
+        import dataclasses
+
+        state = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "spec"}
+        state["mjcf"] = self.spec.to_xml()
+        # to_xml leaves out a sphere site's unused sizes and parsing fills in defaults: keep the exact ones.
+        state["site_sizes"] = {site.name: site.size.copy() for site in self.spec.sites if site.name}
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        spec = mujoco.MjSpec.from_string(state.pop("mjcf"))
+        for name, size in state.pop("site_sizes", {}).items():
+            spec.site(name).size = size
+        if state["source"] is not None:
+            spec.modelfiledir = str(Path(state["source"]).parent)  # meshes or textures named by relative path
+        # to_xml writes the seam capsules as pos + quat with 6 digits; their fromto restores the exact model.
+        for arc in state["arcs"]:
+            seam = spec.geom(f"arc_{arc.name}_seam")
+            if seam is not None:
+                seam.pos, seam.quat, seam.size = [0, 0, 0], [1, 0, 0, 0], [seam.size[0], 0, 0]
+                seam.fromto = [arc.start[0], arc.start[1], 0.005, arc.end[0], arc.end[1], 0.005]
+        for name, value in {**state, "spec": spec}.items():
+            object.__setattr__(self, name, value)  # the dataclass is frozen
+
     def summary(self) -> str:
         lines = [
             f"{self.label}: {len(self.robots)} robots, {len(self.arcs)} arcs, {len(self.obstacles)} obstacles, "
