@@ -32,15 +32,16 @@ def env(write_scene):
 
 def test_an_episode_measured_by_hand(env):
     result = run_episode(env, ZeroPolicy(), seed=0, record_trajectory=True)
-    # Arc 1 (0.1 m) is welded after 10 steps, arc 2 (0.2 m) after 20: the makespan.
+    # Both robots start on their arc starts, but capture happens in control steps only (not in reset()):
+    # step 1 captures, then arc 1 (0.1 m) is welded after 10 more steps, arc 2 (0.2 m) after 20: makespan 21.
     assert result.completed and result.arcs_welded == 2
-    assert result.steps == result.makespan_steps == 20
-    # r_w = 1 for each step a robot ends still welding (9 and 19); then r_d = 0 as
-    # no arc is left to claim, and nothing touches: returns 9 and 19 with k = (1, 1, 1).
-    assert result.returns == pytest.approx([9.0, 19.0])
+    assert result.steps == result.makespan_steps == 21
+    # r_w = 1 for each step a robot ends welding (steps 1-10 and 1-20); then r_d = 0 as
+    # no arc is left to claim, and nothing touches: returns 10 and 20 with k = (1, 1, 1).
+    assert result.returns == pytest.approx([10.0, 20.0])
     assert result.path_length_m == pytest.approx([0.1, 0.2])
     assert result.obstacle_contact_steps == result.robot_contact_steps == 0
-    assert result.trajectory.shape == (21, 2, 2)
+    assert result.trajectory.shape == (22, 2, 2)
     np.testing.assert_allclose(result.trajectory[-1], [[-0.5, -0.4], [0.5, -0.3]], atol=1e-9)
 
 
@@ -123,8 +124,8 @@ def test_greedy_and_random_run_through_the_same_code(env):
 
     greedy = evaluate(env, make_policy("greedy"), episodes=1).metrics
     random = evaluate(env, make_policy("random", seed=0), episodes=1).metrics
-    # Both robots start on their arcs, so any policy completes, with the same makespan.
-    assert greedy["makespan_steps_mean"] == random["makespan_steps_mean"] == 20.0
+    # Both robots start on their arcs, so any policy completes, with the same makespan (capture in step 1).
+    assert greedy["makespan_steps_mean"] == random["makespan_steps_mean"] == 21.0
 
 
 def test_reward_curve_is_a_5_episode_mean_then_savitzky_golay():

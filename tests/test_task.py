@@ -78,16 +78,21 @@ def test_truncation_at_200_steps_keeps_discount_one():
 def test_bad_actions_raise_one_clear_error():
     env = weldcell.load("paper")
     env.reset()
-    with pytest.raises(ActionError, match=r"shape \(4,\); expected \(6,\) or \(3, 2\)"):
+    with pytest.raises(ActionError, match=r"shape \(4,\); expected real numbers of shape \(6,\) or \(3, 2\)"):
         env.step(np.zeros(4))
+    for bad in (np.zeros((2, 3)), np.zeros(6, complex), ["0.5"] * 6, "0.5", {"robot_0": [0, 0]}):
+        with pytest.raises(ActionError, match=r"\(6,\) or \(3, 2\)"):
+            env.step(bad)
     with pytest.raises(ActionError, match="NaN"):
         env.step(np.array([0, 0, np.nan, 0, 0, 0]))
     env.step(np.zeros((3, 2)))  # the (n, 2) form is accepted too
 
 
 def test_bad_options_raise():
-    with pytest.raises(OptionError, match="unknown task option.*capture_radius"):
+    with pytest.raises(OptionError, match="unexpected keyword argument 'capture_radius'.*capture_radius_m"):
         weldcell.load("paper", capture_radius=0.1)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'frameskip'"):  # Python's convention
+        weldcell.load("paper", frameskip=4)
     with pytest.raises(OptionError, match="weld_speed_mps=-1"):
         weldcell.load("paper", weld_speed_mps=-1)
     with pytest.raises(OptionError, match="not a preset"):

@@ -21,6 +21,10 @@ class OptionError(WeldcellError, ValueError):
     """A task, trainer or CLI option has a bad value."""
 
 
+class UnknownOptionError(OptionError, TypeError):
+    """A keyword that is not an option: a TypeError, as Python raises for an unexpected keyword argument."""
+
+
 class ActionError(WeldcellError, ValueError):
     """An action has the wrong shape or is not finite."""
 

@@ -2,14 +2,18 @@
 
 Data path per control step::
 
-    action -> before_step (validate, clip, ignore welding robots)
+    action -> before_step (validate, clip, ignore welding robots, welders heavy,
+              record the substeps when a contact or capture is possible)
            -> WeldPhysics.step (substeps, eq. 1 saturation)
-           -> after_step: welding.advance / welding.capture, snap welders to their seams,
-              collisions and path length, rewards eqs. (2)-(5)
+           -> after_step: welding.advance / welding.capture along the substep path,
+              snap welders to their seams, collisions (end of step or any substep)
+              and path length, rewards eqs. (2)-(5)
            -> get_observation (local rows + per-step extras)
 
 ``control.Environment`` owns the time limit: truncation at 200 steps keeps
-discount 1; welding every arc is a real terminal state with discount 0.
+discount 1; welding every arc is a real terminal state with discount 0, also
+on the last step (:class:`WeldEnvironment`). Captures happen in control steps
+only, never during ``reset()``.
 """
 
 from __future__ import annotations
@@ -19,13 +23,15 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
+import dm_env
 import numpy as np
 from dm_control.rl import control
 from dm_control.suite import base
 from dm_env import specs
 
 from weldcell import rewards, welding
-from weldcell.errors import ActionError, OptionError
+from weldcell.actions import validate_forces
+from weldcell.errors import OptionError, UnknownOptionError
 from weldcell.observations import LocalObserver
 from weldcell.physics import WeldPhysics
 from weldcell.scene import Scene, load_scene
@@ -60,6 +66,9 @@ class TaskConfig:
     """r_d (eq. 4) of a free robot once no arc is claimable becomes -this * its speed (m/s) instead of 0; 0 is the paper."""
     velocity_limit_mps: float = 1.0
     """Per-axis speed limit of eq. (1)."""
+    team_reward: bool = False
+    """Return one scalar reward per step, the sum of the robots' eq. (2) rewards (for single-agent dm_env users,
+    e.g. Shimmy's DmControlCompatibilityV0); False returns the (n,) per-robot rewards."""
 
     def __post_init__(self) -> None:
         if isinstance(self.weights, str):
@@ -83,15 +92,23 @@ class TaskConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise OptionError(f"{name}={value!r}: must be a number >= 0")
+        for name in ("robot_collision_penalty", "team_reward"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise OptionError(f"{name}={getattr(self, name)!r}: must be True or False")
         if not isinstance(self.time_limit_steps, int) or self.time_limit_steps < 1:
             raise OptionError(f"time_limit_steps={self.time_limit_steps!r}: must be a whole number >= 1")
 
     @classmethod
     def from_options(cls, **options) -> TaskConfig:
+        """The config for keyword options; an unknown keyword raises a TypeError, as Python's own calls do."""
         names = [f.name for f in dataclasses.fields(cls)]
         unknown = sorted(set(options) - set(names))
         if unknown:
-            raise OptionError(f"unknown task option(s) {', '.join(unknown)}; the options are {', '.join(names)}")
+            # Python's wording ("got an unexpected keyword argument 'x'"): clients such as TorchRL's GymEnv
+            # probe optional keywords and look for exactly this TypeError.
+            raise UnknownOptionError(
+                f"weldcell got an unexpected keyword argument '{unknown[0]}'; the task options are {', '.join(names)}"
+            )
         return cls(**options)
 
 
@@ -106,10 +123,15 @@ class WeldingTask(base.Task):
         self.random_layout = random_layout
         """(n, m, k) when every episode draws a fresh generated layout (``scene="random:N,M,K"``)."""
         self._adopt_scene(scene)
-        # Every observation entry is a position in [-1, 1] m, a difference of two (<= 2 m), a speed or a
-        # difference of speeds, a 0/1 flag or a radius (< 1 m), so this bound holds (adapters' Box spaces).
+        # Every observation entry is a position inside the walls, a difference of two (<= the workspace's
+        # extent), a speed or a difference of speeds, a 0/1 flag, a progress in [0, 1] or a radius, so this
+        # bound holds (the adapters' Box spaces, the dm_env spec).
+        ws = scene.workspace
         speed = max(self.config.velocity_limit_mps, self.config.weld_speed_mps)
-        self.observation_bound = float(2.0 * max(1.0, speed) + 1.0)
+        self.observation_bound = float(max(ws.max_abs_m, ws.width_m, ws.height_m, 2.0 * speed, 2.0) + 1.0)
+        # Farthest a robot can get in one control step (per-axis speed limit, or the weld speed): beyond
+        # this from anything it can touch or capture, a step needs no substep-by-substep look.
+        self._reach_m = max(np.sqrt(2.0) * self.config.velocity_limit_mps, self.config.weld_speed_mps) * self.config.control_timestep_s
         self._zero = np.zeros(self.n_robots)
         self._reset_episode_stats(self.robot_starts)
 
@@ -152,8 +174,10 @@ class WeldingTask(base.Task):
         physics.set_robot_positions(positions)
         physics.set_robot_velocities(np.zeros_like(positions))
         physics.set_robot_forces(np.zeros(2 * self.n_robots))
+        physics.set_welding(np.zeros(self.n_robots, bool))
         self._reset_episode_stats(positions)
-        super().initialize_episode(physics)
+        # No super().initialize_episode(): dm_control's runs after_step, which would capture an arc whose
+        # disc a robot starts in during reset(). Captures happen in control steps only.
 
     def _jittered_starts(self) -> np.ndarray:
         jitter = self.config.start_jitter_m
@@ -173,19 +197,31 @@ class WeldingTask(base.Task):
     # --- step ---------------------------------------------------------------
 
     def before_step(self, action, physics: WeldPhysics) -> None:
-        u = np.asarray(action, dtype=np.float64)
-        if u.size != 2 * self.n_robots or u.ndim > 2:
-            raise ActionError(
-                f"action has shape {u.shape}; expected ({2 * self.n_robots},) or ({self.n_robots}, 2): "
-                "one (ux, uy) force per robot, in scene order"
-            )
-        u = u.reshape(-1)
-        if not np.isfinite(u).all():
-            raise ActionError(f"action contains NaN or inf ({u.tolist()}); every force must be a finite number in [-1, 1]")
+        n = self.n_robots
+        u = validate_forces(action, [(2 * n,), (n, 2)]).reshape(-1)
         u = np.clip(u, -1.0, 1.0)
-        # Welding robots move along the seam on their own (assumption 1): their actions are ignored.
-        u.reshape(-1, 2)[self.state.robot_arc != welding.FREE] = 0.0
+        is_welding = self.state.robot_arc != welding.FREE
+        # Welding robots move along the seam on their own (assumption 1): their actions are ignored,
+        # and they are heavy, so nobody drives through them.
+        u.reshape(-1, 2)[is_welding] = 0.0
         physics.set_robot_forces(u)
+        physics.set_welding(is_welding)
+        physics.record_substeps = self._contact_or_capture_possible()
+
+    def _contact_or_capture_possible(self) -> bool:
+        """Whether some robot may touch something or capture an arc start within this control step.
+
+        Judged on the distances at the end of the last step: a robot moves at most ``_reach_m`` per
+        step (two robots twice that towards each other). When nothing is that close, the physics
+        steps in as few calls as it can; otherwise it records every substep (contacts, swept capture).
+        """
+        prox, reach = self.proximity, self._reach_m + 1e-9
+        if self.n_arcs and (prox.d_start <= self.config.capture_radius_m + reach).any():
+            return True
+        if prox.d_obstacle.size and (prox.d_obstacle - self.robot_radii[:, None] - self.obstacle_radii <= reach).any():
+            return True
+        gaps = prox.d_neighbour - self.robot_radii[:, None] - self.robot_radii[self.observer.others]
+        return bool(gaps.size and (gaps <= 2.0 * reach).any())
 
     def after_step(self, physics: WeldPhysics) -> None:
         cfg, state, g = self.config, self.state, self.geometry
@@ -197,7 +233,10 @@ class WeldingTask(base.Task):
             positions[finished] = g.ends[[a for _, _, a in events]]
             physics.set_robot_positions(positions[finished], finished)
             physics.set_robot_velocities(np.zeros((len(finished), 2)), finished)
-        captured = welding.capture(state, g.start_distances(positions), cfg.capture_radius_m)
+        path = physics.substep_positions
+        # Capture along the path of this step (a robot passing over a start at speed captures it).
+        d_start = g.start_distances(positions) if path is None else g.swept_start_distances(path)
+        captured = welding.capture(state, d_start, cfg.capture_radius_m)
         events += [("capture", r, a) for r, a in captured]
         welders = np.flatnonzero(state.robot_arc != welding.FREE)
         if welders.size:
@@ -213,9 +252,13 @@ class WeldingTask(base.Task):
         self.velocities = physics.robot_velocities()
         self.proximity = prox = self.observer.proximity(positions, self.velocities)
 
-        # Rewards, eqs. (2)-(5).
+        # Rewards, eqs. (2)-(5). A contact counts when the robots touch at the end of the step or MuJoCo
+        # found them touching at any substep (a graze between two control steps is still a collision).
         self.obstacle_hit = rewards.obstacle_contacts(prox.d_obstacle, self.robot_radii, self.obstacle_radii)
         self.robot_hit = rewards.robot_contacts(prox.d_neighbour, self.robot_radii, self.observer.others)
+        if path is not None:
+            self.obstacle_hit |= physics.substep_obstacle_contact
+            self.robot_hit |= physics.substep_robot_contact
         is_welding = state.robot_arc != welding.FREE
         r_w = rewards.welding_reward(is_welding)
         claimable = welding.claimable(state)
@@ -226,16 +269,18 @@ class WeldingTask(base.Task):
         near_obstacle, near_robot = self.obstacle_hit, self.robot_hit
         if cfg.clearance_margin_m > 0.0:  # r_c with a safety margin; the hit flags above stay exact contacts
             margin = cfg.clearance_margin_m
-            near_obstacle = rewards.obstacle_contacts(prox.d_obstacle, self.robot_radii, self.obstacle_radii, margin)
-            near_robot = rewards.robot_contacts(prox.d_neighbour, self.robot_radii, self.observer.others, margin)
+            near_obstacle = self.obstacle_hit | rewards.obstacle_contacts(prox.d_obstacle, self.robot_radii, self.obstacle_radii, margin)
+            near_robot = self.robot_hit | rewards.robot_contacts(prox.d_neighbour, self.robot_radii, self.observer.others, margin)
         r_c = rewards.collision_reward(near_obstacle, near_robot, cfg.robot_collision_penalty)
         self.reward_terms = {"weld": r_w, "distance": r_d, "collision": r_c}
         self.rewards = rewards.total_reward(cfg.weights, r_w, r_d, r_c)
 
-    def get_reward(self, physics: WeldPhysics) -> np.ndarray:
-        return self.rewards
+    def get_reward(self, physics: WeldPhysics) -> np.ndarray | float:
+        return float(self.rewards.sum()) if self.config.team_reward else self.rewards
 
     def get_reward_spec(self) -> specs.Array:
+        if self.config.team_reward:
+            return specs.Array((), np.float64, name="team reward")
         return specs.Array((self.n_robots,), np.float64, name="reward")
 
     def get_termination(self, physics: WeldPhysics) -> float | None:
@@ -256,14 +301,14 @@ class WeldingTask(base.Task):
         )
 
     def observation_spec(self, physics: WeldPhysics) -> collections.OrderedDict:
-        n, m = self.n_robots, self.n_arcs
+        n, m, bound = self.n_robots, self.n_arcs, self.observation_bound
         return collections.OrderedDict(
-            local=specs.Array((n, self.observer.size), np.float32, name="local"),
-            arc_status=specs.Array((m,), np.int64, name="arc_status"),
-            robot_arc=specs.Array((n,), np.int64, name="robot_arc"),
+            local=specs.BoundedArray((n, self.observer.size), np.float32, -bound, bound, name="local"),
+            arc_status=specs.BoundedArray((m,), np.int64, welding.UNWELDED, welding.WELDED, name="arc_status"),
+            robot_arc=specs.BoundedArray((n,), np.int64, welding.FREE, m - 1, name="robot_arc"),
             obstacle_collision=specs.Array((n,), bool, name="obstacle_collision"),
             robot_collision=specs.Array((n,), bool, name="robot_collision"),
-            path_length_m=specs.Array((n,), np.float64, name="path_length_m"),
+            path_length_m=specs.BoundedArray((n,), np.float64, 0.0, np.inf, name="path_length_m"),
         )
 
 
@@ -291,6 +336,14 @@ class WeldEnvironment(control.Environment):
 
     def reward_spec(self) -> specs.Array:
         return self.task.get_reward_spec()
+
+    def step(self, action) -> dm_env.TimeStep:
+        timestep = super().step(action)
+        # dm_control's time limit sets discount 1 even when the task ended on that very step; welding the
+        # last arc on the last step is still a real terminal state (discount 0).
+        if timestep.last() and timestep.discount != 0.0 and self.task.get_termination(self.physics) is not None:
+            timestep = timestep._replace(discount=0.0)
+        return timestep
 
 
 def load(scene: str | Path | Scene = "paper", seed=None, **task_options) -> WeldEnvironment:

@@ -3,9 +3,12 @@
 Per arc:   UNWELDED -> IN_PROGRESS (robot i, progress 0..1) -> WELDED (final).
 Per robot: free (``robot_arc == -1``) -> welding arc j -> free at arc j's end.
 
-- A free robot captures arc j when its centre is within ``capture_radius_m``
+- A free robot captures arc j when its centre comes within ``capture_radius_m``
   of arc j's start and the arc is UNWELDED (not welded, not being welded).
-  When several robots or arcs compete, the closest pair wins first.
+  "Comes within" is tested along the path the robot took during the control
+  step (:meth:`ArcGeometry.swept_start_distances` over the physics substeps),
+  not only where it stands at the end: a robot passing over a start at speed
+  captures it. When several robots or arcs compete, the closest pair wins first.
 - While welding, the robot moves along the seam at ``weld_speed_mps``
   (the paper's assumption 1) and its actions are ignored.
 - At the end point the arc is WELDED and can never be welded again
@@ -56,6 +59,22 @@ class ArcGeometry:
         """(n, m) distance from each position to each arc's start."""
         delta = self.starts[None, :, :] - positions[:, None, :]
         return np.hypot(delta[..., 0], delta[..., 1])
+
+    def swept_start_distances(self, path: np.ndarray) -> np.ndarray:
+        """(n, m) closest approach of each robot's path to each arc's start.
+
+        ``path`` (K + 1, n, 2) holds the robots' positions at the start of a
+        control step and after each of its K physics substeps; between two of
+        them a robot moves in a straight line (one semi-implicit Euler substep),
+        so this is the distance from each start to a polyline.
+        """
+        a, b = path[:-1, :, None, :], path[1:, :, None, :]  # (K, n, 1, 2) segment ends
+        ab = b - a
+        ap = self.starts[None, None, :, :] - a  # (K, n, m, 2)
+        length2 = (ab * ab).sum(axis=-1)
+        t = np.clip((ap * ab).sum(axis=-1) / np.where(length2 > 0.0, length2, 1.0), 0.0, 1.0)
+        gap = ap - t[..., None] * ab
+        return np.hypot(gap[..., 0], gap[..., 1]).min(axis=0)
 
     def point(self, arc: np.ndarray, progress: np.ndarray) -> np.ndarray:
         """Points at ``progress`` (0..1) along arcs ``arc`` -> (len(arc), 2)."""
