@@ -3,15 +3,22 @@
 Storage is fixed at construction (numpy arrays of ``capacity`` rows); once it
 is full the oldest transition is overwritten. Sampling is uniform over the
 stored rows (line 11).
+
+For a run folder that survives crashes: :meth:`ReplayBuffer.mark` and
+:meth:`ReplayBuffer.rollback` undo an episode cut short by Ctrl-C, and a
+saved buffer carries a ``generation`` id that its checkpoint records, so
+``--resume`` can prove that the two belong together.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import tempfile
+import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -91,34 +98,85 @@ class ReplayBuffer:
         idx = self.sample_indices(batch_size)
         return Batch(*(torch.as_tensor(getattr(self, name)[idx], device=device) for name in self._FIELDS))
 
+    # --- rolling back an unfinished episode (Ctrl-C, SIGTERM) ---
+    def mark(self, rows: int) -> "BufferMark":
+        """Remember the state before at most ``rows`` more :meth:`add` calls, for :meth:`rollback`.
+
+        Only the rows those adds could overwrite (in a full ring) are copied, so a
+        mark costs ``rows`` transitions, not the buffer.
+        """
+        rows = min(int(rows), self.capacity)
+        idx = (self.position + np.arange(rows)) % self.capacity
+        idx = idx[idx < self.size]  # rows not yet written need no copy
+        saved = {name: getattr(self, name)[idx].copy() for name in self._FIELDS}
+        return BufferMark(self.position, self.size, idx, saved, self.rng.bit_generator.state)
+
+    def rollback(self, mark: "BufferMark") -> None:
+        """Undo every add and sample since ``mark`` (which must cover the adds made since)."""
+        for name, values in mark.saved.items():
+            getattr(self, name)[mark.indices] = values
+        self.position, self.size = mark.position, mark.size
+        self.rng.bit_generator.state = mark.rng_state
+
     # --- persistence (for --resume) ---
-    def save(self, path: str | os.PathLike) -> None:
-        """Write the buffer to ``path`` (.npz) atomically: a temp file, then os.replace."""
-        path = Path(path)
+    def save(self, path: str | os.PathLike, generation: str | None = None, before_replace: Callable[[], None] | None = None) -> dict[str, Any]:
+        """Write the buffer to ``path`` (.npz) atomically; returns its identity (see :meth:`identity`).
+
+        ``generation`` (default: a fresh random id) is shared with the checkpoint written next, so that
+        ``--resume`` can tell whether the two belong together. The ring is stored
+        as it lies (rows and write position), without a reordered copy: no second
+        buffer in memory, and a restored buffer samples exactly as the saved one.
+        ``before_replace`` runs after the temp file is complete, before it replaces ``path``.
+        """
+        from agents.checkpoint import atomic_write
+
         n = self.size
         arrays = {name: getattr(self, name)[:n] for name in self._FIELDS}
-        if n == self.capacity:  # full ring: store in age order so loading needs no position
-            order = np.roll(np.arange(n), -self.position)
-            arrays = {k: v[order] for k, v in arrays.items()}
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, capacity=self.capacity, rng=np.array(json.dumps(self.rng.bit_generator.state)), **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        generation = uuid.uuid4().hex if generation is None else generation
+        identity = {"generation": str(generation), "size": n, "position": self.position}
+        meta = {
+            "capacity": self.capacity,
+            "size": n,
+            "position": self.position,
+            "generation": np.array(identity["generation"]),
+            "rng": np.array(json.dumps(self.rng.bit_generator.state)),
+        }
+        atomic_write(Path(path), lambda f: np.savez(f, **meta, **arrays), before_replace=before_replace)
+        return identity
 
-    def load(self, path: str | os.PathLike) -> None:
-        """Restore a buffer written by :meth:`save` (into this buffer's capacity)."""
+    @staticmethod
+    def identity(path: str | os.PathLike) -> dict[str, Any]:
+        """The {generation, size, position} of a saved buffer, reading only those entries.
+
+        A file that is not a complete buffer (zero bytes, truncated, foreign)
+        raises a one-line CheckpointError naming it.
+        """
         try:
             with np.load(path, allow_pickle=False) as data:
-                arrays = {name: data[name] for name in self._FIELDS}
+                generation = str(data["generation"]) if "generation" in data.files else None
+                size = int(data["size"]) if "size" in data.files else None
+                position = int(data["position"]) if "position" in data.files else None
+        except Exception as exc:  # EOFError, BadZipFile, OSError, ValueError, KeyError: all mean "damaged"
+            raise CheckpointError(f"replay buffer {path}: cannot be read ({_reason(exc)}); it is damaged") from None
+        return {"generation": generation, "size": size, "position": position}
+
+    def load(self, path: str | os.PathLike) -> dict[str, Any]:
+        """Restore a buffer written by :meth:`save`; returns its identity.
+
+        Every problem (zero bytes, a truncated file, a CRC error in the data,
+        other shapes) is one CheckpointError line naming the file.
+        """
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {name: data[name] for name in self._FIELDS}  # reads and CRC-checks every array
                 rng_state = str(data["rng"])
-        except (OSError, KeyError, ValueError) as exc:
+                generation = str(data["generation"]) if "generation" in data.files else None
+                position = int(data["position"]) if "position" in data.files else None
+                capacity = int(data["capacity"])
+        except Exception as exc:  # EOFError, BadZipFile, OSError, ValueError, KeyError: all mean "damaged"
             raise CheckpointError(
-                f"replay buffer {path}: cannot be read ({exc}); delete it to resume without the buffer"
+                f"replay buffer {path}: cannot be read ({_reason(exc)}); it is damaged - "
+                "delete it to resume with an empty replay buffer"
             ) from None
         n = len(arrays["obs"])
         if arrays["obs"].shape[1:] != self.obs.shape[1:] or arrays["actions"].shape[1:] != self.actions.shape[1:]:
@@ -126,9 +184,35 @@ class ReplayBuffer:
                 f"replay buffer {path}: shapes {arrays['obs'].shape[1:]} do not match this scene's "
                 f"{self.obs.shape[1:]}; delete it or resume on the scene it was trained on"
             )
-        keep = min(n, self.capacity)
-        for name, values in arrays.items():
-            getattr(self, name)[:keep] = values[n - keep :]
-        self.size = keep
-        self.position = keep % self.capacity
+        if position is None:  # written before the ring was stored as it lies: age order
+            position = n % capacity
+        if capacity == self.capacity:
+            for name, values in arrays.items():
+                getattr(self, name)[:n] = values
+            self.size, self.position = n, position % self.capacity
+        else:  # another capacity: keep the newest rows, oldest first
+            order = np.roll(np.arange(n), -position) if n == capacity else np.arange(n)
+            keep = min(n, self.capacity)
+            for name, values in arrays.items():
+                getattr(self, name)[:keep] = values[order][n - keep :]
+            self.size, self.position = keep, keep % self.capacity
         self.rng.bit_generator.state = json.loads(rng_state)
+        return {"generation": generation, "size": n, "position": position}
+
+
+@dataclass
+class BufferMark:
+    """What :meth:`ReplayBuffer.rollback` needs to undo the adds since :meth:`ReplayBuffer.mark`."""
+
+    position: int
+    size: int
+    indices: np.ndarray
+    """Rows the adds since the mark may have overwritten."""
+    saved: dict[str, np.ndarray]
+    """Their contents at the mark."""
+    rng_state: dict[str, Any]
+
+
+def _reason(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())[:160]
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__

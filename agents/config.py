@@ -12,10 +12,28 @@ Why each ``fast`` value differs from ``paper`` is written next to it in
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
 from weldcell.errors import OptionError
+
+
+MAX_LEARNING_RATE = 1.0
+"""Largest accepted Adam learning rate (actor_lr, critic_lr)."""
+MAX_SEED = 2**32 - 1
+"""Largest accepted seed: numpy, torch and the env's jitter all take 32 bits."""
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _plain(value: Any) -> str:
+    # 1e+30, not np.float64(1e+30); 256,128, not (256, 128).
+    if isinstance(value, tuple):
+        return ",".join(str(v) for v in value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 @dataclass(frozen=True)
@@ -105,41 +123,47 @@ class TrainConfig:
     """CPU threads torch may use; small networks run fastest on one thread, and others share the machine."""
 
     def __post_init__(self) -> None:
+        # Every float must be finite first: NaN fails no ">=" test by itself and
+        # inf passes them, and either would surface much later as NaN actions.
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise OptionError(f"train option {_flag(f.name)} {_plain(value)}: must be a finite number")
         checks = {
-            "gamma": 0.0 <= self.gamma <= 1.0,
-            "tau": 0.0 < self.tau <= 1.0,
-            "batch_size": self.batch_size >= 1,
-            "update_every_steps": self.update_every_steps >= 1,
-            "updates_per_round": self.updates_per_round >= 1,
-            "policy_delay": self.policy_delay >= 1,
-            "buffer_size": self.buffer_size >= self.batch_size,
-            "episodes": self.episodes >= 0,
-            "warmup_episodes": self.warmup_episodes >= 0,
-            "noise_std_start": self.noise_std_start >= 0.0,
-            "noise_std_end": self.noise_std_end >= 0.0,
-            "noise_decay_episodes": self.noise_decay_episodes >= 0,
-            "noise_correlation": 0.0 <= self.noise_correlation < 1.0,
-            "grad_clip_norm": self.grad_clip_norm >= 0.0,
-            "target_noise_std": self.target_noise_std >= 0.0,
-            "train_clearance_margin_m": self.train_clearance_margin_m >= 0.0,
-            "train_idle_motion_penalty": self.train_idle_motion_penalty >= 0.0,
-            "target_noise_clip": self.target_noise_clip >= 0.0,
-            "actor_lr": self.actor_lr > 0.0,
-            "critic_lr": self.critic_lr > 0.0,
-            "eval_every_episodes": self.eval_every_episodes >= 0,
-            "eval_episodes": self.eval_episodes >= 1,
-            "checkpoint_every_episodes": self.checkpoint_every_episodes >= 1,
-            "torch_threads": self.torch_threads >= 1,
-            "actor_hidden": len(self.actor_hidden) >= 1 and min(self.actor_hidden) >= 1,
-            "critic_hidden": len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1,
+            "gamma": (0.0 <= self.gamma <= 1.0, "a number in [0, 1]"),
+            "tau": (0.0 < self.tau <= 1.0, "a number in (0, 1]"),
+            "batch_size": (self.batch_size >= 1, "a whole number >= 1"),
+            "update_every_steps": (self.update_every_steps >= 1, "a whole number >= 1"),
+            "updates_per_round": (self.updates_per_round >= 1, "a whole number >= 1"),
+            "policy_delay": (self.policy_delay >= 1, "a whole number >= 1"),
+            "buffer_size": (self.buffer_size >= self.batch_size, f"at least --batch-size ({self.batch_size})"),
+            "episodes": (self.episodes >= 0, "a whole number >= 0"),
+            "warmup_episodes": (self.warmup_episodes >= 0, "a whole number >= 0"),
+            "noise_std_start": (self.noise_std_start >= 0.0, "a number >= 0"),
+            "noise_std_end": (self.noise_std_end >= 0.0, "a number >= 0"),
+            "noise_decay_episodes": (self.noise_decay_episodes >= 0, "a whole number >= 0"),
+            "noise_correlation": (0.0 <= self.noise_correlation < 1.0, "a number in [0, 1)"),
+            "grad_clip_norm": (self.grad_clip_norm >= 0.0, "a number >= 0 (0 turns clipping off)"),
+            "reward_scale": (self.reward_scale > 0.0, "a number > 0 (a negative scale turns penalties into rewards)"),
+            "actor_action_l2": (self.actor_action_l2 >= 0.0, "a number >= 0"),
+            "target_noise_std": (self.target_noise_std >= 0.0, "a number >= 0"),
+            "train_clearance_margin_m": (self.train_clearance_margin_m >= 0.0, "a number >= 0"),
+            "train_idle_motion_penalty": (self.train_idle_motion_penalty >= 0.0, "a number >= 0 (it is a penalty)"),
+            "target_noise_clip": (self.target_noise_clip >= 0.0, "a number >= 0"),
+            # Adam with a learning rate above 1 diverges on any of our networks.
+            "actor_lr": (0.0 < self.actor_lr <= MAX_LEARNING_RATE, f"a learning rate in (0, {MAX_LEARNING_RATE:g}]"),
+            "critic_lr": (0.0 < self.critic_lr <= MAX_LEARNING_RATE, f"a learning rate in (0, {MAX_LEARNING_RATE:g}]"),
+            "eval_every_episodes": (self.eval_every_episodes >= 0, "a whole number >= 0 (0 turns evaluation off)"),
+            "eval_episodes": (self.eval_episodes >= 1, "a whole number >= 1"),
+            "checkpoint_every_episodes": (self.checkpoint_every_episodes >= 1, "a whole number >= 1"),
+            "seed": (0 <= self.seed <= MAX_SEED, f"a whole number in 0..{MAX_SEED}"),
+            "torch_threads": (self.torch_threads >= 1, "a whole number >= 1"),
+            "actor_hidden": (len(self.actor_hidden) >= 1 and min(self.actor_hidden) >= 1, "widths >= 1, e.g. 256,128"),
+            "critic_hidden": (len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1, "widths >= 1, e.g. 256,128,64"),
         }
-        for name, ok in checks.items():
+        for name, (ok, allowed) in checks.items():
             if not ok:
-                value = getattr(self, name)
-                raise OptionError(
-                    f"train option {name}={value!r} is out of range; "
-                    f"see `weldcell train --help` for the allowed values"
-                )
+                raise OptionError(f"train option {_flag(name)} {_plain(getattr(self, name))} is out of range: give {allowed}")
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (tuples become lists)."""

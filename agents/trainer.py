@@ -9,21 +9,47 @@ A run folder holds everything about one training run::
     RUN_DIR/checkpoints/latest.pt   written every few episodes, at the end and on Ctrl-C
     RUN_DIR/checkpoints/best.pt     the best evaluation so far (weldcell.evaluation.score)
     RUN_DIR/checkpoints/buffer.npz  the replay buffer beside latest.pt (save_buffer)
+    RUN_DIR/train.lock              held (fcntl.flock) by the trainer using the folder
 
-Every file is written atomically (temp file + os.replace), so an interrupted
-run keeps its last checkpoint intact and ``--resume`` continues it.
+A run folder survives crashes (SIGKILL, power loss), SIGINT and SIGTERM:
+
+- Every file is written atomically (:func:`agents.checkpoint.atomic_write`:
+  temp file, fsync, os.replace), so an interrupted run keeps its last
+  checkpoint intact; stale temp files are removed when a trainer takes the folder.
+- ``latest.pt`` and ``buffer.npz`` are one state: the buffer is written first,
+  with a fresh generation id that ``latest.pt`` records (with the buffer's size
+  and write position); the previous buffer stays as ``buffer.prev.npz`` (a hard
+  link) until the new checkpoint is in place. ``--resume`` loads the buffer
+  whose generation the checkpoint names, and *refuses* (CheckpointError, with
+  the fix) a buffer that is damaged or belongs to another checkpoint; a
+  deleted buffer is a loud fallback to an empty one.
+- Ctrl-C (SIGINT) and SIGTERM stop the same way: an unfinished episode is
+  rolled back to its start (buffer rows, step counters, networks, optimisers,
+  RNGs), an unfinished evaluation is redone on resume, then ``latest.pt`` is
+  saved; ``weldcell train`` exits 130 for both. So ``--resume`` after an
+  interrupt continues exactly as the uninterrupted run would have.
+- After a crash, ``--resume`` drops the metrics rows written after the
+  checkpoint (and a half-written last line), so ``metrics.csv`` has no gap or repeat.
+- A folder with metrics but no ``latest.pt`` (a run that died before its first
+  checkpoint), or one another trainer holds, is refused with the fix.
 """
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import csv
 import dataclasses
+import errno
 import io
 import json
 import os
 import platform
+import signal
 import sys
+import threading
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +60,7 @@ import torch
 
 import weldcell
 from agents.buffer import ReplayBuffer
-from agents.checkpoint import atomic_write, load_checkpoint, save_checkpoint
+from agents.checkpoint import atomic_write, load_checkpoint, remove_stale_temp_files, save_checkpoint
 from agents.config import TrainConfig
 from agents.maddpg import MADDPG, resolve_device
 from agents.noise import GaussianNoise
@@ -80,9 +106,145 @@ def _mean_of(losses: list[dict[str, float]], key: str) -> float | str:
     return float(np.mean(values)) if values else ""  # empty cell: no update this episode
 
 
+MEMORY_FRACTION = 0.5
+"""A run may plan to use at most this fraction of the machine's available memory."""
+
+BUFFER_NAME, PREVIOUS_BUFFER_NAME, LOCK_NAME = "buffer.npz", "buffer.prev.npz", "train.lock"
+
+
+def _gb(n_bytes: float) -> str:
+    return f"{n_bytes / 1e9:.2f} GB" if n_bytes < 1e11 else f"{n_bytes / 1e9:.0f} GB"
+
+
+def _mlp_params(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> int:
+    widths = [in_dim, *hidden, out_dim]
+    return sum(a * b + b for a, b in zip(widths, widths[1:]))
+
+
+def estimate_memory(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int) -> dict[str, int]:
+    """Bytes a run will allocate: replay buffer, networks (+ targets, gradients, Adam), one update's tensors."""
+    n, f32 = n_agents, 4
+    per_transition = (2 * n * obs_dim + n * act_dim + n + 2) * f32
+    heads = 2 if config.twin_critics else 1
+    joint_in = n * (obs_dim + act_dim)
+    params = n * _mlp_params(obs_dim, config.actor_hidden, act_dim) + heads * n * _mlp_params(joint_in, config.critic_hidden, 1)
+    batches = n if config.sample_per_agent else 1
+    # Every critic sees the joint input: (heads*N, batch, N*(obs+act)), built for Q, Q' and the actor loss.
+    update = config.batch_size * (batches * per_transition + 3 * heads * n * (joint_in + sum(config.critic_hidden)) * f32)
+    return {
+        "replay buffer": config.buffer_size * per_transition,
+        "networks": params * f32 * 5,  # weights, targets, gradients, Adam's two moments
+        "one update": update,
+    }
+
+
+def available_memory_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo, else free physical pages (os.sysconf); None when unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int, available: int | None = None, where: str = "") -> int:
+    """Refuse, before allocating, a run that would need more than half the available memory; returns the estimate."""
+    parts = estimate_memory(config, n_agents, obs_dim, act_dim)
+    total = sum(parts.values())
+    available = available_memory_bytes() if available is None else available
+    if available is None or total <= MEMORY_FRACTION * available:
+        return total
+    detail = ", ".join(f"{name} {_gb(b)}" for name, b in parts.items())
+    per_row = parts["replay buffer"] / config.buffer_size
+    fit = int(max(0.0, MEMORY_FRACTION * available - total + parts["replay buffer"]) / per_row)
+    hint = f"--buffer-size {max(config.batch_size, fit // 1000 * 1000)}" if fit >= config.batch_size else "--buffer-size"
+    raise OptionError(
+        f"{where}training {n_agents} robots with observations of size {obs_dim} needs about {_gb(total)} ({detail}), "
+        f"more than half of the {_gb(available)} of memory available; lower {hint}, --batch-size, "
+        "--critic-hidden or --actor-hidden, or train on a scene with fewer robots and arcs"
+    )
+
+
+class RunLock:
+    """An exclusive ``fcntl.flock`` on ``RUN_DIR/train.lock``: one trainer per run folder.
+
+    The kernel drops the lock when the process ends, however it ends (even
+    SIGKILL), so a stale lock file never blocks a later run.
+    """
+
+    def __init__(self, run_dir: Path) -> None:
+        self.path = Path(run_dir) / LOCK_NAME
+        self._fd: int | None = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def acquire(self) -> None:
+        if self._fd is not None:
+            return
+        import fcntl
+
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            try:
+                holder = self.path.read_text().strip() or "another process"
+            except OSError:
+                holder = "another process"
+            raise OptionError(
+                f"{self.path.parent} is in use by another trainer (pid {holder} holds {self.path}); "
+                "wait for it to finish or stop it, or choose another --out"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the descriptor drops the flock
+            self._fd = None
+
+
+@dataclass
+class _EpisodeMark:
+    """The trainer's state at an episode's start, to roll back an episode cut short."""
+
+    buffer: Any
+    env_steps: int
+    learner: dict[str, Any] | None
+    """A deep copy of the learner's state; None when the episode cannot update (warm-up)."""
+    updates: int
+    noise_rng: dict[str, Any]
+    torch_rng: torch.Tensor
+
+
 def _episode_seed(seed: int, episode: int) -> int:
     # Independent of the number of episodes before a resume: episode k always gets the same jitter.
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+
+
+def _link_or_copy(source: Path, target: Path) -> None:
+    """Make ``target`` another name of ``source`` (a hard link; a copy where links are not supported)."""
+    tmp = target.with_name(f".{target.name}.link.tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(source, tmp)
+    except OSError:
+        import shutil
+
+        shutil.copyfile(source, tmp)
+    os.replace(tmp, target)
 
 
 class Trainer:
@@ -106,10 +268,10 @@ class Trainer:
         if self.task_config.time_limit_steps < 1:
             raise OptionError("time_limit_steps must be >= 1")
         self.resume = resume
-        if not resume and (self.ckpt_dir / "latest.pt").exists():
-            raise OptionError(
-                f"{self.run_dir} already holds a run (checkpoints/latest.pt); pass --resume to continue it or choose another --out"
-            )
+        if self.run_dir.exists() and not self.run_dir.is_dir():
+            raise OptionError(f"run folder {self.run_dir} is a file; choose a folder path for --out (it is created)")
+        if resume and not self.run_dir.is_dir():
+            raise CheckpointError(self._no_checkpoint_message())
         torch.set_num_threads(config.torch_threads)
         torch.manual_seed(config.seed)
         self.device = resolve_device(config.device)
@@ -127,21 +289,77 @@ class Trainer:
         n = len(self.agents)
         self.obs_dim = int(np.prod(self.env.observation_space(self.agents[0]).shape))
         self.act_dim = int(np.prod(self.env.action_space(self.agents[0]).shape))
-        seeds = np.random.SeedSequence(config.seed).spawn(2)
-        self.learner = MADDPG(n, self.obs_dim, self.act_dim, config, self.device)
-        self.buffer = ReplayBuffer(config.buffer_size, n, self.obs_dim, self.act_dim, seed=seeds[0])
-        self.noise = GaussianNoise(
-            config.noise_std_start, config.noise_std_end, config.noise_decay_episodes, seed=seeds[1], correlation=config.noise_correlation
-        )
-        self.episode = 0
-        """Episodes completed."""
-        self.env_steps = 0
-        self.best_score: tuple[float, ...] | None = None
-        self.best_metrics: dict[str, Any] | None = None
-        self.buffer_restored: bool | None = None
-        self._update_time = 0.0
-        if resume:
-            self._restore()
+        # Before anything large is allocated: a huge scene must fail here, in one line.
+        self.memory_estimate_bytes = check_memory(config, n, self.obs_dim, self.act_dim, where=f"{self.scene}: ")
+        self.lock = RunLock(self.run_dir)
+        self._take_folder()
+        try:
+            seeds = np.random.SeedSequence(config.seed).spawn(2)
+            self.learner = MADDPG(n, self.obs_dim, self.act_dim, config, self.device)
+            self.buffer = ReplayBuffer(config.buffer_size, n, self.obs_dim, self.act_dim, seed=seeds[0])
+            self.noise = GaussianNoise(
+                config.noise_std_start, config.noise_std_end, config.noise_decay_episodes, seed=seeds[1], correlation=config.noise_correlation
+            )
+            self.episode = 0
+            """Episodes completed."""
+            self.env_steps = 0
+            self.best_score: tuple[float, ...] | None = None
+            self.best_metrics: dict[str, Any] | None = None
+            self.buffer_restored: bool | None = None
+            self.pending_eval = False
+            """An evaluation due at ``episode`` was cut short by an interrupt; train() runs it first."""
+            self._update_time = 0.0
+            self._interruptible_now = False
+            self._stop_signal: int | None = None
+            if resume:
+                self._restore()
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Release the run folder (its lock); the trainer can still be read, and train() takes it again."""
+        self.lock.release()
+
+    def _no_checkpoint_message(self) -> str:
+        latest = self.ckpt_dir / "latest.pt"
+        if (self.run_dir / "metrics.csv").exists():
+            return (
+                f"{latest}: --resume found metrics but no checkpoint in {self.run_dir} (the run stopped before its first "
+                f"checkpoint); delete {self.run_dir} and train again, or start a new run in another --out"
+            )
+        return f"{latest}: --resume found no checkpoint in {self.run_dir}; train without --resume first"
+
+    def _take_folder(self) -> None:
+        """Create and lock the run folder, refuse one holding another run, clear stale temp files."""
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            self.lock.acquire()  # first: a folder in use is refused as such, whatever it holds
+        except OSError as exc:
+            reason = exc.strerror or type(exc).__name__
+            raise OptionError(f"run folder {self.run_dir}: cannot be created or written ({reason}); choose a writable --out") from None
+        try:
+            latest = self.ckpt_dir / "latest.pt"
+            if self.resume and not latest.is_file():
+                raise CheckpointError(self._no_checkpoint_message())
+            self.ckpt_dir.mkdir(exist_ok=True)
+            if not self.resume and latest.exists():
+                raise OptionError(
+                    f"{self.run_dir} already holds a run (checkpoints/latest.pt); pass --resume to continue it or choose another --out"
+                )
+            leftovers = [name for name in ("metrics.csv", "eval.csv", "tb") if (self.run_dir / name).exists()]
+            if not self.resume and leftovers:
+                # A run that died before its first checkpoint: reusing it would interleave two runs' rows.
+                raise OptionError(
+                    f"{self.run_dir} holds {', '.join(leftovers)} but no checkpoints/latest.pt (a run that stopped before "
+                    f"its first checkpoint); delete the folder (rm -r {self.run_dir}) or choose another --out"
+                )
+            for folder in (self.run_dir, self.ckpt_dir):
+                for tmp in remove_stale_temp_files(folder):
+                    self.log(f"removed {tmp}, left by an interrupted write")
+        except BaseException:
+            self.lock.release()
+            raise
 
     # --- run folder ---------------------------------------------------------
 
@@ -204,16 +422,20 @@ class Trainer:
 
     def _truncate_csv(self, name: str, last_episode: int) -> None:
         # Rows written after the checkpoint being resumed (a crash between
-        # checkpoints) are dropped, so metrics.csv continues without a gap or repeat.
+        # checkpoints) are dropped, so metrics.csv continues without a gap or
+        # repeat; so is a last line cut short by a kill in the middle of a write.
         path = self.run_dir / name
         if not path.exists():
             return
-        with path.open(newline="") as f:
-            rows = list(csv.DictReader(f))
-            fields = rows[0].keys() if rows else None
+        text = path.read_text()
+        complete = text if text.endswith("\n") else text[: text.rfind("\n") + 1]
+        rows = list(csv.DictReader(io.StringIO(complete, newline="")))
+        fields = rows[0].keys() if rows else None
         if fields is None:
             return
-        kept = [r for r in rows if int(r["episode"]) <= last_episode]
+        kept = [r for r in rows if None not in r.values() and int(r["episode"]) <= last_episode]
+        if len(kept) == len(rows) and complete == text:
+            return
 
         def write(fh):
             buf = io.StringIO()
@@ -226,7 +448,7 @@ class Trainer:
 
     # --- checkpoints --------------------------------------------------------
 
-    def _payload(self) -> dict[str, Any]:
+    def _payload(self, buffer: dict[str, Any] | None = None) -> dict[str, Any]:
         return {
             "config": self.config.to_dict(),
             "task": task_options_dict(self.task_config),
@@ -243,19 +465,31 @@ class Trainer:
                 "best_metrics": json.dumps(self.best_metrics) if self.best_metrics is not None else None,
                 "noise_rng": json.dumps(self.noise.rng.bit_generator.state),
                 "torch_rng": torch.get_rng_state(),
+                "pending_eval": self.pending_eval,
+                # The replay buffer saved with this checkpoint: generation id, size, write position.
+                "buffer": json.dumps(buffer) if buffer is not None else None,
             },
         }
 
     def save_latest(self) -> Path:
-        path = save_checkpoint(self.ckpt_dir / "latest.pt", self._payload())
+        """Write the replay buffer, then latest.pt naming it; either way a crash leaves a matching pair."""
+        identity = None
         if self.config.save_buffer:
-            self.buffer.save(self.ckpt_dir / "buffer.npz")
+            current, previous = self.ckpt_dir / BUFFER_NAME, self.ckpt_dir / PREVIOUS_BUFFER_NAME
+
+            def keep_previous() -> None:
+                # latest.pt still names the current buffer: keep it reachable until the new latest.pt is in place.
+                if current.exists():
+                    _link_or_copy(current, previous)
+
+            identity = self.buffer.save(current, uuid.uuid4().hex, before_replace=keep_previous)
+        path = save_checkpoint(self.ckpt_dir / "latest.pt", self._payload(identity))
+        if identity is not None:
+            (self.ckpt_dir / PREVIOUS_BUFFER_NAME).unlink(missing_ok=True)
         return path
 
     def _restore(self) -> None:
         latest = self.ckpt_dir / "latest.pt"
-        if not latest.exists():
-            raise CheckpointError(f"{latest}: --resume found no checkpoint in {self.run_dir}; train without --resume first")
         payload = load_checkpoint(latest, map_location=self.device)
         if payload["agents"] != self.agents or payload["obs_dim"] != self.obs_dim:
             raise CheckpointError(
@@ -273,26 +507,80 @@ class Trainer:
         self.best_metrics = json.loads(progress["best_metrics"]) if progress["best_metrics"] else None
         self.noise.rng.bit_generator.state = json.loads(progress["noise_rng"])
         torch.set_rng_state(progress["torch_rng"])
-        buffer_path = self.ckpt_dir / "buffer.npz"
-        if buffer_path.exists():
-            self.buffer.load(buffer_path)
-            self.buffer_restored = True
-            self.log(f"resume: episode {self.episode}, replay buffer restored ({len(self.buffer)} transitions)")
-        else:
+        self.pending_eval = bool(progress.get("pending_eval", False))
+        recorded = json.loads(progress["buffer"]) if progress.get("buffer") else None
+        self._restore_buffer(latest, recorded, legacy="buffer" not in progress)
+        self._truncate_csv("metrics.csv", self.episode)
+        self._truncate_csv("eval.csv", self.episode)
+
+    def _restore_buffer(self, latest: Path, recorded: dict[str, Any] | None, legacy: bool) -> None:
+        """Load the buffer that ``latest.pt`` names; refuse a damaged or foreign one (with the fix)."""
+        current, previous = self.ckpt_dir / BUFFER_NAME, self.ckpt_dir / PREVIOUS_BUFFER_NAME
+        if recorded is None and not legacy:
             self.buffer_restored = False
+            previous.unlink(missing_ok=True)
             self.log(
                 f"resume: episode {self.episode}; the replay buffer was NOT saved with this run "
                 "(save_buffer off), so learning restarts from an empty buffer after warm-up"
             )
-        self._truncate_csv("metrics.csv", self.episode)
-        self._truncate_csv("eval.csv", self.episode)
+            return
+        if legacy:  # a checkpoint from before buffers carried a generation id: nothing to verify against
+            if current.exists():
+                self.buffer.load(current)
+                self.buffer_restored = True
+                self.log(f"resume: episode {self.episode}, replay buffer restored ({len(self.buffer)} transitions; not verified: older run folder)")
+            else:
+                self.buffer_restored = False
+                self.log(f"resume: episode {self.episode}; no replay buffer in {self.ckpt_dir}, learning restarts from an empty buffer after warm-up")
+            return
+        candidates = [p for p in (current, previous) if p.exists()]
+        if not candidates:
+            # Our writes never remove buffer.npz: it was deleted on purpose (the fix the refusals below give).
+            self.buffer_restored = False
+            self.log(
+                f"resume: episode {self.episode}; WARNING: {current} is missing, so the run continues with an EMPTY "
+                "replay buffer (learning restarts after warm-up) and will differ from an uninterrupted run"
+            )
+            return
+        problems = []
+        for path in candidates:
+            try:
+                found = ReplayBuffer.identity(path)
+            except CheckpointError as exc:
+                problems.append(str(exc))
+                continue
+            if found["generation"] != recorded["generation"]:
+                problems.append(f"{path} is generation {found['generation']}, not {recorded['generation']}")
+                continue
+            loaded = self.buffer.load(path)
+            if (loaded["size"], loaded["position"]) != (recorded["size"], recorded["position"]):
+                raise CheckpointError(
+                    f"{path}: holds {loaded['size']} transitions (write position {loaded['position']}) where {latest} "
+                    f"recorded {recorded['size']} ({recorded['position']}); delete {current} to resume with an empty replay buffer"
+                )
+            if path == previous:  # the newer buffer.npz belongs to a save that was cut short
+                os.replace(previous, current)
+                self.log(f"resume: {current} was newer than {latest} (a save was cut short); used the matching previous buffer")
+            else:
+                previous.unlink(missing_ok=True)
+            self.buffer_restored = True
+            self.log(f"resume: episode {self.episode}, replay buffer restored ({len(self.buffer)} transitions, verified against latest.pt)")
+            return
+        raise CheckpointError(
+            f"{latest}: no replay buffer matches this checkpoint ({'; '.join(problems)}); refusing to resume with "
+            f"the wrong transitions - delete {current} to resume with an empty replay buffer, or restore the run folder from a backup"
+        )
 
     # --- evaluation -----------------------------------------------------------
 
     def evaluate_now(self) -> tuple[dict[str, Any], bool]:
         """Evaluate the deterministic actors; write best.pt if this is the best score so far."""
         policy = MADDPGPolicy(self.learner.actors, self.agents, self.obs_dim, self.device, "training")
-        metrics = evaluate(self.eval_env, policy, self.config.eval_episodes, seed=EVAL_SEED, stop_when=self._cannot_beat_best).metrics
+        # An interrupt may cut the rollouts short: the evaluation is then redone on resume (pending_eval).
+        self.pending_eval = True
+        with self._interruptible():
+            metrics = evaluate(self.eval_env, policy, self.config.eval_episodes, seed=EVAL_SEED, stop_when=self._cannot_beat_best).metrics
+        self.pending_eval = False
         current = score(metrics)
         complete = metrics["episodes"] == self.config.eval_episodes
         improved = complete and (self.best_score is None or current > self.best_score)
@@ -382,15 +670,94 @@ class Trainer:
             return [self.buffer.sample(cfg.batch_size, self.device) for _ in self.agents]
         return self.buffer.sample(cfg.batch_size, self.device)
 
+    # --- interrupts (SIGINT, SIGTERM) ---------------------------------------------
+
+    @contextlib.contextmanager
+    def _interruptible(self):
+        """A region that a signal may cut short (its effects are undone or redone); elsewhere a signal waits."""
+        if self._stop_signal is not None:
+            raise KeyboardInterrupt
+        self._interruptible_now = True
+        try:
+            yield
+        finally:
+            self._interruptible_now = False
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        repeated = self._stop_signal is not None
+        self._stop_signal = signum
+        if self._interruptible_now:
+            self._interruptible_now = False  # one KeyboardInterrupt per region, so the rollback itself is never cut
+            raise KeyboardInterrupt
+        if repeated:
+            print("weldcell: still saving the checkpoint; kill -9 abandons it (the previous one stays intact)", file=sys.stderr)
+
+    def _install_signal_handlers(self) -> dict[int, Any]:
+        # SIGTERM (kill, timeout, schedulers, docker stop) stops the run exactly like Ctrl-C.
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        return {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def _mark_episode(self) -> _EpisodeMark:
+        warm = self.episode < self.config.warmup_episodes
+        return _EpisodeMark(
+            buffer=self.buffer.mark(self.task_config.time_limit_steps),
+            env_steps=self.env_steps,
+            learner=None if warm else copy.deepcopy(self.learner.state_dict()),  # no update in warm-up
+            updates=self.learner.updates,
+            noise_rng=copy.deepcopy(self.noise.rng.bit_generator.state),
+            torch_rng=torch.get_rng_state(),
+        )
+
+    def _rollback_episode(self, mark: _EpisodeMark) -> None:
+        """Undo an episode cut short: its transitions, step counts, updates and random draws."""
+        self.buffer.rollback(mark.buffer)
+        self.env_steps = mark.env_steps
+        if mark.learner is not None:
+            self.learner.load_state_dict(mark.learner)
+        self.learner.updates = mark.updates
+        self.noise.rng.bit_generator.state = mark.noise_rng
+        torch.set_rng_state(mark.torch_rng)
+
+    def _evaluate_and_report(self, writer: Any, bar: Any) -> None:
+        cfg = self.config
+        metrics, improved = self.evaluate_now()
+        if metrics["episodes"] == cfg.eval_episodes:  # a cut-short evaluation is not comparable
+            for key in ("completion_rate", "obstacle_free_rate", "success_rate", "robot_contact_free_rate", "makespan_steps_censored_mean"):
+                writer.add_scalar(f"eval/{key}", metrics[key], self.episode)
+        makespan = metrics["makespan_steps_mean"]
+        bar.write(
+            f"eval @ {self.episode}: success {metrics['success_rate']:.0%} (completion "
+            f"{metrics['completion_rate']:.0%}, obstacle-free {metrics['obstacle_free_rate']:.0%}), "
+            f"robot-contact-free {metrics['robot_contact_free_rate']:.0%}, makespan "
+            f"{'-' if makespan is None else f'{makespan:.1f}'} over {metrics['episodes']} episodes"
+            + ("  (best)" if improved else "")
+        )
+
     def train(self, episodes: int | None = None, progress: bool = True) -> TrainResult:
-        """Train until ``episodes`` (default: the config's) have been completed in total."""
+        """Train until ``episodes`` (default: the config's) have been completed in total.
+
+        SIGINT and SIGTERM stop it cleanly (see the module docstring): the result
+        then has ``interrupted=True`` and ``latest.pt`` holds the last whole episode.
+        """
         from torch.utils.tensorboard import SummaryWriter
         from tqdm import tqdm
 
         cfg = self.config
         total = cfg.episodes if episodes is None else int(episodes)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+        if not self.lock.held:  # a second train() call: the folder and its state are this trainer's own
+            self.lock.acquire()
+        self._stop_signal = None
+        previous_handlers = self._install_signal_handlers()
+        try:
+            return self._train(total, progress, SummaryWriter, tqdm)
+        finally:
+            for sig, handler in previous_handlers.items():
+                signal.signal(sig, handler)
+            self.close()
+
+    def _train(self, total: int, progress: bool, SummaryWriter: Any, tqdm: Any) -> TrainResult:
+        cfg = self.config
         self._write_config()
         writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.episode + 1 if self.resume else None)
         self._update_time = 0.0
@@ -406,9 +773,18 @@ class Trainer:
             file=sys.stderr,
         )
         try:
+            if self.pending_eval:  # cut short by the interrupt that ended the previous session
+                self._evaluate_and_report(writer, bar)
             while self.episode < total:
                 t_ep = time.perf_counter()
-                row = self.run_episode()
+                mark = self._mark_episode()
+                try:
+                    with self._interruptible():
+                        row = self.run_episode()
+                except KeyboardInterrupt:
+                    self._rollback_episode(mark)
+                    raise
+                # From here to the next region a signal only sets _stop_signal: the episode is committed whole.
                 elapsed = time.perf_counter() - t_ep
                 row["wall_s"] = round(time.perf_counter() - start_time, 3)
                 row["steps_per_s"] = round(row["steps"] / max(elapsed, 1e-9), 1)
@@ -428,23 +804,15 @@ class Trainer:
                     self.episode % cfg.eval_every_episodes == 0 or self.episode == total
                 ) and self.episode > cfg.warmup_episodes
                 if due_eval:
-                    metrics, improved = self.evaluate_now()
-                    if metrics["episodes"] == cfg.eval_episodes:  # a cut-short evaluation is not comparable
-                        for key in ("completion_rate", "obstacle_free_rate", "success_rate", "robot_contact_free_rate", "makespan_steps_censored_mean"):
-                            writer.add_scalar(f"eval/{key}", metrics[key], self.episode)
-                    makespan = metrics["makespan_steps_mean"]
-                    bar.write(
-                        f"eval @ {self.episode}: success {metrics['success_rate']:.0%} (completion "
-                        f"{metrics['completion_rate']:.0%}, obstacle-free {metrics['obstacle_free_rate']:.0%}), "
-                        f"robot-contact-free {metrics['robot_contact_free_rate']:.0%}, makespan "
-                        f"{'-' if makespan is None else f'{makespan:.1f}'} over {metrics['episodes']} episodes"
-                        + ("  (best)" if improved else "")
-                    )
+                    self._evaluate_and_report(writer, bar)
                 if self.episode % cfg.checkpoint_every_episodes == 0 or self.episode == total:
                     self.save_latest()
+                if self._stop_signal is not None:
+                    raise KeyboardInterrupt
         except KeyboardInterrupt:
             interrupted = True
-            bar.write(f"interrupted: saving the latest checkpoint (episode {self.episode}) ...")
+            name = signal.Signals(self._stop_signal).name if self._stop_signal is not None else "SIGINT"
+            bar.write(f"interrupted ({name}): saving the latest checkpoint (episode {self.episode}) ...")
         finally:
             bar.close()
             writer.flush()

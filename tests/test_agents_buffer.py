@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from agents.buffer import ReplayBuffer
+from weldcell.errors import CheckpointError
 
 
 def _fill(buffer: ReplayBuffer, values: range) -> None:
@@ -51,16 +52,58 @@ def test_save_load_round_trip_of_a_wrapped_buffer(tmp_path):
     buffer = ReplayBuffer(4, 2, 3, 2, seed=3)
     _fill(buffer, range(6))  # wrapped: rows hold 4, 5, 2, 3
     buffer.sample(5)  # advance the sampling RNG; its state must survive
-    buffer.save(tmp_path / "buffer.npz")
+    identity = buffer.save(tmp_path / "buffer.npz", generation="g1")
+    assert identity == {"generation": "g1", "size": 4, "position": 2}
+    assert ReplayBuffer.identity(tmp_path / "buffer.npz") == identity
     restored = ReplayBuffer(4, 2, 3, 2, seed=99)
-    restored.load(tmp_path / "buffer.npz")
+    assert restored.load(tmp_path / "buffer.npz") == identity
     assert len(restored) == 4
-    # Restored in age order, so the next write overwrites the oldest (transition 2).
-    assert restored.obs[:, 0, 0].tolist() == [2, 3, 4, 5]
+    # Restored as the ring lies, so the next write overwrites the oldest (transition 2) and sampling matches.
+    assert restored.obs[:, 0, 0].tolist() == [4, 5, 2, 3]
     assert restored.obs[restored.position, 0, 0] == 2
-    assert restored.truncated.tolist() == [0, 0, 1, 0]  # 4 % 3 == 1
-    # The sampling RNG continues where it was.
-    np.testing.assert_array_equal(restored.sample_indices(8), buffer.sample_indices(8))
+    assert restored.truncated.tolist() == [1, 0, 0, 0]  # 4 % 3 == 1
+    # The sampling RNG continues where it was, over the same rows.
+    np.testing.assert_array_equal(restored.sample(8).obs.numpy(), buffer.sample(8).obs.numpy())
+    assert [p.name for p in tmp_path.iterdir()] == ["buffer.npz"]  # no temp file left behind
+
+
+def test_a_smaller_capacity_keeps_the_newest_in_age_order(tmp_path):
+    buffer = ReplayBuffer(4, 1, 1, 1, seed=0)
+    _fill(buffer, range(6))  # rows 4, 5, 2, 3
+    buffer.save(tmp_path / "buffer.npz")
+    smaller = ReplayBuffer(3, 1, 1, 1)
+    smaller.load(tmp_path / "buffer.npz")
+    assert smaller.obs[:, 0, 0].tolist() == [3, 4, 5] and smaller.position == 0
+
+
+@pytest.mark.parametrize("cut", [0, 10, 200, -30], ids=["zero-bytes", "header", "middle", "end"])
+def test_a_truncated_buffer_file_is_one_checkpoint_error_line(tmp_path, cut):
+    buffer = ReplayBuffer(50, 2, 3, 2, seed=0)
+    _fill(buffer, range(40))
+    path = tmp_path / "buffer.npz"
+    buffer.save(path)
+    data = path.read_bytes()
+    path.write_bytes(data[:cut] if cut >= 0 else data[:cut])
+    with pytest.raises(CheckpointError) as info:
+        ReplayBuffer(50, 2, 3, 2).load(path)
+    message = str(info.value)
+    assert str(path) in message and "\n" not in message and "delete it" in message
+
+
+def test_rollback_undoes_adds_and_samples_even_in_a_full_ring():
+    buffer = ReplayBuffer(5, 1, 2, 1, seed=4)
+    _fill(buffer, range(7))  # full, position 2
+    before = {name: getattr(buffer, name).copy() for name in ReplayBuffer._FIELDS}
+    mark = buffer.mark(rows=3)
+    expected = buffer.sample_indices(4)
+    buffer.rng.bit_generator.state = mark.rng_state
+    _fill(buffer, range(100, 103))  # overwrites rows 2, 3, 4
+    buffer.sample(10)
+    buffer.rollback(mark)
+    assert (buffer.position, buffer.size) == (2, 5)
+    for name, values in before.items():
+        np.testing.assert_array_equal(getattr(buffer, name), values)
+    np.testing.assert_array_equal(buffer.sample_indices(4), expected)
 
 
 def test_empty_buffer_refuses_to_sample():
