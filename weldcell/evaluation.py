@@ -56,6 +56,8 @@ class EpisodeResult:
     """Total path length / the reference planner's shortest plan from the same start (completed episodes)."""
     makespan_ratio: float | None = None
     """Makespan / the reference planner's fastest plan from the same start (completed episodes)."""
+    planner_ratios_skipped: bool = False
+    """Ratios were asked for but skipped: the cell has more than ``ratio_max_arcs`` arcs (see RATIO_MAX_ARCS)."""
 
     @property
     def obstacle_collision(self) -> bool:
@@ -81,17 +83,33 @@ class EpisodeResult:
         return d
 
 
+RATIO_MAX_ARCS = 12
+"""Planner ratios are computed for cells of at most this many arcs, by default.
+
+Up to 12 arcs the reference plans are exact and take well under a second per
+episode; above, the planner's heuristic grows about as m^3 (2.7 s for 40 arcs,
+12.6 s for 80, minutes for 200, twice per episode), so ratios are skipped and
+the summary says so (``planner_ratios_skipped``)."""
+
+
 def run_episode(
-    env: Any, policy: Policy, seed: int | None = None, record_trajectory: bool = False, planner_ratios: bool = False
+    env: Any,
+    policy: Policy,
+    seed: int | None = None,
+    record_trajectory: bool = False,
+    planner_ratios: bool = False,
+    ratio_max_arcs: int = RATIO_MAX_ARCS,
 ) -> EpisodeResult:
     """Roll ``policy`` out for one episode of the PettingZoo ``env``.
 
     With ``planner_ratios`` the reference planner plans the same start state
-    and the result carries the path-length and makespan ratios to it.
+    and the result carries the path-length and makespan ratios to it, for a
+    cell of at most ``ratio_max_arcs`` arcs (else ``planner_ratios_skipped``).
     """
     observations, infos = env.reset(seed=seed)
     reference = None
-    if planner_ratios:
+    skip_ratios = planner_ratios and len(env.task.scene.arcs) > ratio_max_arcs
+    if planner_ratios and not skip_ratios:
         from weldcell.planning.metrics import reference_for_env
 
         reference = reference_for_env(env)
@@ -122,6 +140,7 @@ def run_episode(
         returns=returns.tolist(),
         path_length_m=[float(infos[a]["path_length_m"]) for a in agents],
         trajectory=np.stack(positions) if positions is not None else None,
+        planner_ratios_skipped=skip_ratios,
     )
     if reference is not None:
         from weldcell.planning.metrics import quality_ratios
@@ -176,6 +195,8 @@ def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = 
             for name in ("path_length_ratio", "makespan_ratio")
             for values in [[getattr(e, name) for e in episodes if getattr(e, name) is not None]]
         },
+        # Episodes whose ratios were skipped: a cell too large to plan quickly (RATIO_MAX_ARCS).
+        "planner_ratios_skipped": int(sum(e.planner_ratios_skipped for e in episodes)),
     }
 
 
@@ -226,6 +247,7 @@ def evaluate(
     on_episode: Callable[[EpisodeResult], None] | None = None,
     stop_when: Callable[[list[EpisodeResult]], bool] | None = None,
     planner_ratios: bool = False,
+    ratio_max_arcs: int = RATIO_MAX_ARCS,
 ) -> Evaluation:
     """Run ``episodes`` rollouts with reset seeds ``seed, seed+1, ...`` and summarise them.
 
@@ -234,7 +256,9 @@ def evaluate(
     """
     results = []
     for k in range(episodes):
-        result = run_episode(env, policy, seed=seed + k, record_trajectory=record_trajectories, planner_ratios=planner_ratios)
+        result = run_episode(
+            env, policy, seed=seed + k, record_trajectory=record_trajectories, planner_ratios=planner_ratios, ratio_max_arcs=ratio_max_arcs
+        )
         results.append(result)
         if on_episode is not None:
             on_episode(result)
@@ -269,6 +293,12 @@ def format_metrics(metrics: dict[str, Any]) -> str:
             return "-" if x is None else f"{x:.3f}"
 
         lines.append(f"vs planner            path length x{fmt(length)}   makespan x{fmt(time)}")
+    skipped = metrics.get("planner_ratios_skipped", 0)
+    if skipped:
+        lines.append(
+            f"vs planner            skipped in {skipped} of {metrics['episodes']} episodes: the cell has more arcs than "
+            "the planner handles quickly (--ratio-max-arcs, default 12)"
+        )
     return "\n".join(lines)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from weldcell.cli.options import seed_type
 from weldcell.errors import OptionError
 
 
@@ -31,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     env.add_argument("--scene", default=defaults.scene, help="bundled scene name or MJCF path (default: %(default)s)")
     env.add_argument("--seconds", type=float, default=defaults.seconds, help="seconds per measurement (default: %(default)s)")
     env.add_argument("--rounds", type=int, default=defaults.rounds, help="interleaved rounds; medians are reported (default: %(default)s)")
-    env.add_argument("--seed", type=int, default=defaults.seed, help="seed of envs and random actions (default: %(default)s)")
+    env.add_argument("--seed", type=seed_type, default=defaults.seed, help="seed of envs and random actions (default: %(default)s)")
     env.add_argument("--no-peers", action="store_true", help="skip point_mass and MPE2")
     env.add_argument("--markdown", action="store_true", help="print the table as Markdown (for docs/benchmarks.md)")
     env.add_argument("--quiet", action="store_true", help="no per-round progress lines")

@@ -13,8 +13,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from weldcell.cli.train import add_task_flags, task_options_from_args
+from weldcell.cli.options import add_task_flags, check_output_file, seed_type, task_options_from_args
 from weldcell.errors import OptionError
+from weldcell.evaluation import RATIO_MAX_ARCS
+from weldcell.plotting import scene_stem
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -35,17 +37,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="skip the reference planner (path-length and makespan ratios to its plan from each start)",
     )
+    parser.add_argument(
+        "--ratio-max-arcs",
+        type=int,
+        default=RATIO_MAX_ARCS,
+        metavar="M",
+        help=f"compute the planner ratios only for cells of at most M arcs; larger cells take seconds to minutes "
+        f"of planning per episode (default: {RATIO_MAX_ARCS}, the exact planner's range)",
+    )
     parser.add_argument("--scene", default=None, help="scene name or MJCF file (default: the checkpoint's, else paper)")
     parser.add_argument("--episodes", type=int, default=100, metavar="N", help="evaluation episodes (default: 100)")
-    parser.add_argument("--seed", type=int, default=0, help="episode k resets with seed SEED+k (default: 0)")
+    parser.add_argument("--seed", type=seed_type, default=0, help="episode k resets with seed SEED+k (default: 0)")
     parser.add_argument("--out", type=Path, default=None, metavar="FILE", help="JSON output (default: beside the checkpoint, or runs/eval/)")
     parser.add_argument("--device", default="auto", help="torch device for a checkpoint: auto, cpu, cuda (default: auto)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run, _task_fields=add_task_flags(parser, note="default: the checkpoint's, else"))
-
-
-def _stem(scene: str) -> str:
-    return Path(scene).stem if scene.endswith(".xml") else scene
 
 
 def load_any_policy(checkpoint: Path | None, policy: str | None, device: str = "auto", seed: int = 0) -> tuple[Any, str, dict[str, Any], str]:
@@ -67,8 +73,8 @@ def default_output(checkpoint: Path | None, policy: str | None, scene: str) -> P
     if checkpoint is not None:
         run_dir = checkpoint if checkpoint.is_dir() else checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent
         tag = "best" if checkpoint.is_dir() else checkpoint.stem
-        return run_dir / f"eval_{tag}_{_stem(scene)}.json"
-    return Path("runs") / "eval" / f"{policy}_{_stem(scene)}.json"
+        return run_dir / f"eval_{tag}_{scene_stem(scene)}.json"
+    return Path("runs") / "eval" / f"{policy}_{scene_stem(scene)}.json"
 
 
 def run_evaluation(
@@ -82,6 +88,7 @@ def run_evaluation(
     progress: bool = True,
     record_trajectories: bool = False,
     planner_ratios: bool = False,
+    ratio_max_arcs: int = RATIO_MAX_ARCS,
 ):
     """Evaluate a checkpoint or a scripted policy; returns the :class:`weldcell.evaluation.Evaluation`."""
     import weldcell
@@ -95,7 +102,7 @@ def run_evaluation(
     env = weldcell.parallel_env(scene, **task)
     from tqdm import tqdm
 
-    with tqdm(total=episodes, desc=f"evaluate {_stem(scene)}", unit="ep", disable=not progress, file=sys.stderr) as bar:
+    with tqdm(total=episodes, desc=f"evaluate {scene_stem(scene)}", unit="ep", disable=not progress, file=sys.stderr) as bar:
         evaluation = evaluate(
             env,
             agent,
@@ -105,6 +112,7 @@ def run_evaluation(
             record_trajectories=record_trajectories,
             on_episode=lambda _: bar.update(1),
             planner_ratios=planner_ratios,
+            ratio_max_arcs=ratio_max_arcs,
         )
     evaluation.scene = scene
     return evaluation
@@ -117,6 +125,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.checkpoint is None and not args.policy:
         raise OptionError("give --checkpoint C and/or --policy NAME [NAME ...] (greedy, random, planner)")
+    if args.episodes < 1:
+        raise OptionError(f"--episodes {args.episodes}: evaluate at least 1 episode")
+    if args.out is not None:  # before the rollouts, not after minutes of them
+        check_output_file(args.out)
     overrides = task_options_from_args(args, args._task_fields)
     jobs = ([(args.checkpoint, None)] if args.checkpoint is not None else []) + [(None, p) for p in args.policy or []]
     scene, task = args.scene, dict(overrides)
@@ -135,18 +147,18 @@ def run(args: argparse.Namespace) -> int:
             args.device,
             not args.no_progress,
             planner_ratios=not args.no_ratios,
+            ratio_max_arcs=args.ratio_max_arcs,
         )
         evaluations.append(evaluation)
         print(f"policy {evaluation.policy} on {evaluation.scene}")
         print(format_metrics(evaluation.metrics))
     if len(evaluations) == 1:
-        out = args.out or default_output(args.checkpoint, (args.policy or [None])[0], evaluations[0].scene)
+        out = check_output_file(args.out or default_output(args.checkpoint, (args.policy or [None])[0], evaluations[0].scene))
         evaluations[0].write_json(out)
     else:
         print()
         print(comparison_table(evaluations))
-        out = args.out or Path("runs") / "eval" / f"compare_{_stem(evaluations[0].scene)}.json"
-        out.parent.mkdir(parents=True, exist_ok=True)
+        out = check_output_file(args.out or Path("runs") / "eval" / f"compare_{scene_stem(evaluations[0].scene)}.json")
         out.write_text(json.dumps([e.to_dict() for e in evaluations], indent=2) + "\n")
     print(f"written to {out}")
     return 0

@@ -19,7 +19,8 @@ import json
 from pathlib import Path
 
 from weldcell.cli.train import add_train_arguments, make_trainer, report
-from weldcell.errors import WeldcellError
+from weldcell.errors import OptionError, WeldcellError
+from weldcell.plotting import scene_stem
 
 PIPELINE_START_JITTER_M = 0.05
 """Start jitter (m) the pipeline trains and evaluates with when --task-start-jitter-m is not given."""
@@ -37,18 +38,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def _stem(scene: str) -> str:
-    return Path(scene).stem if scene.endswith(".xml") else scene
-
-
 def run(args: argparse.Namespace) -> int:
     from weldcell.cli.evaluate import run_evaluation
     from weldcell.cli.plot import trajectory_figures
     from weldcell.evaluation import format_metrics
     from weldcell.plotting import plot_reward_curves, read_returns
 
+    if args.eval_episodes_final < 1:
+        raise OptionError(f"--eval-episodes-final {args.eval_episodes_final}: evaluate at least 1 episode")
     if args.out is None:
-        args.out = Path("runs") / _stem(args.scene)
+        args.out = Path("runs") / scene_stem(args.scene)
     if not args.resume and not hasattr(args, "task_start_jitter_m"):
         args.task_start_jitter_m = PIPELINE_START_JITTER_M
     progress = not args.no_progress
@@ -66,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     task = dict(json.loads((run_dir / "config.json").read_text())["task"])
 
     print(f"[2/4] evaluating {checkpoint.name} and the greedy policy, {args.eval_episodes_final} episodes each")
-    stem = _stem(scene)
+    stem = scene_stem(scene)
     learned = run_evaluation(checkpoint, None, scene, args.eval_episodes_final, 0, {}, trainer.config.device, progress)
     greedy = run_evaluation(None, "greedy", scene, args.eval_episodes_final, 0, task, "cpu", progress)
     learned_json = learned.write_json(run_dir / f"eval_{checkpoint.stem}_{stem}.json")
@@ -97,13 +96,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _render(checkpoint: Path, scene: str, task: dict, out: Path, device: str) -> Path | None:
     """An MP4 of one deterministic episode, or None with a message saying why not."""
-    try:
-        from weldcell.render import check_backend, record_rollout
-    except ImportError as exc:
-        print(f"video skipped: weldcell.render is not available ({exc})")
-        return None
     import weldcell
     from agents import load_policy
+    from weldcell.render import check_backend, record_rollout
 
     try:
         check_backend()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from weldcell.cli.options import check_output_file, seed_type
 from weldcell.errors import OptionError
 from weldcell.scene import load_scene
 
@@ -20,6 +21,7 @@ def _check(args: argparse.Namespace) -> int:
 def _show(args: argparse.Namespace) -> int:
     from weldcell.render import backend, render_still
 
+    check_output_file(args.out)  # before the scene is built and rendered
     scene = load_scene(args.scene)
     render_still(scene, args.out, width=args.width, height=args.height)
     print(f"wrote {args.out} ({args.width}x{args.height}, {backend()} backend)")
@@ -34,6 +36,8 @@ def _generate(args: argparse.Namespace) -> int:
             raise OptionError(f"--{name} {getattr(args, name)}: need at least {2 if name == 'robots' else 0}")
     if args.arcs < args.robots:
         raise OptionError(f"--arcs {args.arcs} < --robots {args.robots}: the task needs at least one arc per robot")
+    if args.out.is_dir():
+        raise OptionError(f"--out {args.out}: is a folder; give a file path such as {args.out / 'cell.xml'}")
     spec = generate_scene(args.robots, args.arcs, args.obstacles, args.seed)
     write_scene(spec, args.out)
     scene = load_scene(args.out)  # the written file passes the same check as any user scene
@@ -61,6 +65,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     gen.add_argument("--robots", type=int, default=3, help="number of robots n >= 2")
     gen.add_argument("--arcs", type=int, default=4, help="number of arcs m >= n")
     gen.add_argument("--obstacles", type=int, default=2, help="number of cylinder obstacles k >= 0")
-    gen.add_argument("--seed", type=int, default=0, help="layout seed (same seed, same file)")
+    gen.add_argument("--seed", type=seed_type, default=0, help="layout seed (same seed, same file)")
     gen.add_argument("--out", type=Path, required=True, help="XML file to write")
     gen.set_defaults(func=_generate)
