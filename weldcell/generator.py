@@ -34,8 +34,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from weldcell import naming
 from weldcell.errors import OptionError, SceneError
-from weldcell.planning.geometry import TangentGraph, segment_clearance
+from weldcell.geometry import point_segment_distance, segment_clearance, segment_distance
+from weldcell.planning.geometry import TangentGraph
 from weldcell.scene import ASSETS_DIR, WORKSPACE_HALF_M
 
 _RANDOM_RE = re.compile(r"^random:(\d+),(\d+),(\d+)$")
@@ -191,7 +193,7 @@ def _draw_layout(rng: np.random.Generator, n: int, m: int, k: int, cfg: Generato
                 continue
             if np.any(segment_clearance(a, b, centers_a, keep_out) < 0):
                 continue
-            if all(_segment_distance(a, b, s, e) >= cfg.arc_gap_m for s, e in zip(starts, ends)):
+            if all(segment_distance(a, b, s, e) >= cfg.arc_gap_m for s, e in zip(starts, ends)):
                 starts.append(a)
                 ends.append(b)
                 break
@@ -205,7 +207,7 @@ def _draw_layout(rng: np.random.Generator, n: int, m: int, k: int, cfg: Generato
                 continue
             if any(np.linalg.norm(p - q) < cfg.robot_gap_m for q in robots):
                 continue
-            if any(_point_segment_distance(p, s, e) < cfg.robot_gap_m for s, e in zip(starts, ends)):
+            if any(point_segment_distance(p, s, e) < cfg.robot_gap_m for s, e in zip(starts, ends)):
                 continue
             robots.append(p)
             break
@@ -217,28 +219,6 @@ def _draw_layout(rng: np.random.Generator, n: int, m: int, k: int, cfg: Generato
 def _round(x: np.ndarray) -> np.ndarray:
     # Positions are written with 4 decimals; check the values the file will hold.
     return np.round(x, 4)
-
-
-def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    d = b - a
-    t = float(np.clip(np.dot(p - a, d) / np.dot(d, d), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a + t * d)))
-
-
-def _segment_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> float:
-    """Shortest distance between segments a-b and c-d (0 when they cross)."""
-
-    def orient(p, q, r) -> float:
-        return float((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
-
-    if orient(a, b, c) * orient(a, b, d) < 0 and orient(c, d, a) * orient(c, d, b) < 0:
-        return 0.0
-    return min(
-        _point_segment_distance(a, c, d),
-        _point_segment_distance(b, c, d),
-        _point_segment_distance(c, a, b),
-        _point_segment_distance(d, a, b),
-    )
 
 
 def _reachable(robots, starts, ends, centers, radii, cfg: GeneratorConfig) -> bool:
@@ -269,13 +249,14 @@ def _build_spec(robots, starts, ends, centers, radii, cfg: GeneratorConfig, name
     robot_class = spec.find_default("robot")
     world = spec.worldbody
     for i, p in enumerate(robots):
-        body = world.add_body(name=f"robot_{i}", pos=[float(p[0]), float(p[1]), 0.02])
+        robot = naming.robot_body(i)
+        body = world.add_body(name=robot, pos=[float(p[0]), float(p[1]), 0.02])
         for axis_name, axis in (("x", [1, 0, 0]), ("y", [0, 1, 0])):
-            body.add_joint(default=robot_class, name=f"robot_{i}_{axis_name}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
-        body.add_geom(default=robot_class, name=f"robot_{i}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[cfg.robot_radius_m, 0, 0], mass=1.0)
+            body.add_joint(default=robot_class, name=f"{robot}_{axis_name}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
+        body.add_geom(default=robot_class, name=robot, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[cfg.robot_radius_m, 0, 0], mass=1.0)
     for k, (c, r) in enumerate(zip(centers, radii)):
         world.add_geom(
-            name=f"obstacle_{k}",
+            name=naming.obstacle_geom(k),
             type=mujoco.mjtGeom.mjGEOM_CYLINDER,
             size=[float(r), 0.05, 0],
             pos=[float(c[0]), float(c[1]), 0.05],
@@ -283,13 +264,14 @@ def _build_spec(robots, starts, ends, centers, radii, cfg: GeneratorConfig, name
         )
     for j, (a, b) in enumerate(zip(starts, ends), start=1):
         for which, q in (("start", a), ("end", b)):
-            world.add_site(name=f"arc_{j}_{which}", pos=[float(q[0]), float(q[1]), 0.02], size=[0.015, 0, 0], material="arc_site")
+            world.add_site(name=naming.arc_site(j, which), pos=[float(q[0]), float(q[1]), 0.02], size=[0.015, 0, 0], material="arc_site")
     for i in range(len(robots)):
         for axis_name in ("x", "y"):
+            joint = f"{naming.robot_body(i)}_{axis_name}"
             spec.add_actuator(
                 default=robot_class,
-                name=f"robot_{i}_{axis_name}",
-                target=f"robot_{i}_{axis_name}",
+                name=joint,
+                target=joint,
                 trntype=mujoco.mjtTrn.mjTRN_JOINT,
                 ctrlrange=[-1.0, 1.0],
                 ctrllimited=mujoco.mjtLimited.mjLIMITED_TRUE,

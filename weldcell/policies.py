@@ -1,9 +1,11 @@
 """Scripted policies: random and greedy (and, by name, the planner's tracker).
 
-A policy sees the PettingZoo env at ``reset`` (scripted policies may read the
-true state from ``env.task``; a learned policy only uses its observations) and
-maps observations to actions with ``act``. Evaluation, rendering and the CLI
-run every policy through this one interface.
+A policy sees the PettingZoo env at ``reset`` and maps observations to
+actions with ``act``. Scripted policies read the true state of the cell from a
+read-only :class:`~weldcell.snapshot.CellSnapshot` (``env.task.snapshot()``,
+one per step), never from the task's own attributes; a learned policy only
+uses its observations. Evaluation, rendering and the CLI run every policy
+through this one interface.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 
 from weldcell import welding
 from weldcell.errors import OptionError
+from weldcell.snapshot import CellSnapshot
 
 
 class Policy(Protocol):
@@ -56,20 +59,19 @@ class GreedyPolicy:
         self.brake_accel = brake_accel
 
     def reset(self, env) -> None:
-        self.env = env
         self.task = env.task
+        """Where the snapshots come from (any object with ``snapshot() -> CellSnapshot``)."""
         self.agents = list(env.possible_agents)
 
-    def targets(self) -> np.ndarray:
+    def targets(self, cell: CellSnapshot) -> np.ndarray:
         """(n,) arc index each robot heads for, -1 for none (welding robots: -1)."""
-        t = self.task
-        state = t.state
-        target = np.full(t.n_robots, -1)
+        state = cell.state
+        target = np.full(cell.n_robots, -1)
         free = np.flatnonzero(state.robot_arc == welding.FREE)
         arcs = np.flatnonzero(welding.claimable(state))
         if free.size == 0 or arcs.size == 0:
             return target
-        d = np.linalg.norm(t.positions[free, None, :] - t.geometry.starts[None, arcs, :], axis=2)
+        d = np.linalg.norm(cell.positions[free, None, :] - cell.arc_starts[None, arcs, :], axis=2)
         taken_a = set()
         for k in np.argsort(d, axis=None, kind="stable"):
             r, a = free[k // arcs.size], arcs[k % arcs.size]
@@ -78,15 +80,14 @@ class GreedyPolicy:
                 taken_a.add(a)
         return target
 
-    def _waypoint(self, p: np.ndarray, goal: np.ndarray, radius: float) -> np.ndarray:
-        t = self.task
+    def _waypoint(self, cell: CellSnapshot, p: np.ndarray, goal: np.ndarray, radius: float) -> np.ndarray:
         seg = goal - p
         length = np.linalg.norm(seg)
-        if length < 1e-9 or len(t.obstacle_radii) == 0:
+        if length < 1e-9 or len(cell.obstacle_radii) == 0:
             return goal
         u = seg / length
         best, best_s = goal, np.inf
-        for c, r in zip(t.obstacle_centers, t.obstacle_radii):
+        for c, r in zip(cell.obstacle_centers, cell.obstacle_radii):
             inflated = r + radius + self.clearance_m
             s = float(np.clip(np.dot(c - p, u), 0.0, length))  # closest point along the segment
             closest = p + s * u
@@ -100,16 +101,16 @@ class GreedyPolicy:
         return best
 
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        t = self.task
-        target = self.targets()
-        vmax = t.config.velocity_limit_mps
+        cell = self.task.snapshot()
+        target = self.targets(cell)
+        vmax = cell.velocity_limit_mps
         actions = {}
         for i, agent in enumerate(self.agents):
             if agent not in observations:
                 continue
-            p, v = t.positions[i], t.velocities[i]
+            p, v = cell.positions[i], cell.velocities[i]
             if target[i] >= 0:
-                goal = self._waypoint(p, t.geometry.starts[target[i]], t.robot_radii[i])
+                goal = self._waypoint(cell, p, cell.arc_starts[target[i]], cell.robot_radii[i])
                 delta = goal - p
                 dist = np.linalg.norm(delta)
                 speed = min(vmax, np.sqrt(2.0 * self.brake_accel * dist))
@@ -132,8 +133,6 @@ def make_policy(name: str, seed: int | None = None) -> Policy:
     if name not in _REGISTRY:
         raise OptionError(f"--policy {name!r}: unknown policy; use one of {', '.join(_REGISTRY)} (or --checkpoint FILE)")
     module, cls_name = _REGISTRY[name].split(":")
-    try:
-        cls = getattr(importlib.import_module(module), cls_name)
-    except (ImportError, AttributeError):
-        raise OptionError(f"--policy {name}: not available in this version of weldcell") from None
+    # Imported on demand (the planner pulls in scipy); a broken module raises its own error here.
+    cls = getattr(importlib.import_module(module), cls_name)
     return cls(seed=seed) if name == "random" else cls()

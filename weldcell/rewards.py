@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from weldcell.geometry import pairwise_distances  # noqa: F401  (rewards.pairwise_distances: d(i, j, t) of eq. 4)
+
 WEIGHT_PRESETS: dict[str, tuple[float, float, float]] = {
     "equal": (1.0, 1.0, 1.0),
     "weld": (5.0, 1.0, 1.0),
@@ -80,12 +82,6 @@ def robot_contacts(d_neighbour: np.ndarray, robot_radii: np.ndarray, others: np.
     if d_neighbour.shape[1] == 0:
         return np.zeros(len(d_neighbour), bool)
     return np.logical_or.reduce(d_neighbour <= robot_radii[:, None] + robot_radii[others] + margin, axis=1)
-
-
-def pairwise_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(len(a), len(b)) Euclidean distances between two sets of 2-D points."""
-    delta = b[None, :, :] - a[:, None, :]
-    return np.hypot(delta[..., 0], delta[..., 1])
 
 
 def other_robots(n: int) -> np.ndarray:

@@ -2,7 +2,8 @@
 
 All scene errors are raised here, before any simulation, as one-line
 :class:`~weldcell.errors.SceneError` messages that name the file, the element
-and the fix. The naming convention (SPEC §2) is the editing interface:
+and the fix. The naming convention (SPEC §2, patterns in :mod:`weldcell.naming`)
+is the editing interface:
 
 - robot:    ``<body name="robot_ID">`` with two slide joints (axis x and axis y),
             a sphere geom, and two ``<motor>`` actuators on those joints;
@@ -39,7 +40,9 @@ from typing import Iterator, Sequence
 import mujoco
 import numpy as np
 
+from weldcell import naming
 from weldcell.errors import SceneError, SceneWarning
+from weldcell.geometry import point_segment_distance
 
 ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
 """Bundled scenes live here; ``assets/common/`` holds the shared includes."""
@@ -63,10 +66,6 @@ MASS_TOLERANCE_KG = 1e-6
 
 SEAM_RADIUS_M = 0.006
 """Thickness of the visual seam capsule (rendering only; it never collides)."""
-
-_ROBOT_RE = re.compile(r"^robot_(.+)$")
-_OBSTACLE_RE = re.compile(r"^obstacle_(.+)$")
-_ARC_RE = re.compile(r"^arc_(.+)_(start|end)$")
 
 
 @dataclass(frozen=True)
@@ -210,7 +209,7 @@ class Scene:
             spec.modelfiledir = str(Path(state["source"]).parent)  # meshes or textures named by relative path
         # to_xml writes the seam capsules as pos + quat with 6 digits; their fromto restores the exact model.
         for arc in state["arcs"]:
-            seam = spec.geom(f"arc_{arc.name}_seam")
+            seam = spec.geom(naming.arc_seam(arc.name))
             if seam is not None:
                 seam.pos, seam.quat, seam.size = [0, 0, 0], [1, 0, 0, 0], [seam.size[0], 0, 0]
                 seam.fromto = [arc.start[0], arc.start[1], 0.005, arc.end[0], arc.end[1], 0.005]
@@ -272,20 +271,6 @@ def _mujoco_warnings_to(notes: list[str]) -> Iterator[None]:
         yield
     finally:
         mujoco.set_mju_user_warning(previous)
-
-
-def load_scene_string(xml: str, source: str | None = None) -> Scene:
-    """Validate a scene given as an XML string (includes resolve against the assets folder)."""
-    label = Path(source) if source else None
-    try:
-        ET.fromstring(xml)
-    except ET.ParseError as exc:
-        raise SceneError(f"{label or '<xml string>'}: malformed XML ({exc}); fix the syntax at that line and column") from None
-    try:
-        spec = mujoco.MjSpec.from_string(xml)
-    except ValueError as exc:
-        raise SceneError(f"{label or '<xml string>'}: MuJoCo cannot parse the scene: {_one_line(exc)}") from None
-    return scene_from_spec(spec, source=label)
 
 
 def scene_from_spec(spec: mujoco.MjSpec, source: Path | None = None, extra_notes: Sequence[str] = ()) -> Scene:
@@ -412,7 +397,7 @@ def _robots(model: mujoco.MjModel, data: mujoco.MjData, label: str) -> list[Robo
     robots = []
     for b in range(1, model.nbody):
         name = _name(model, mujoco.mjtObj.mjOBJ_BODY, b)
-        if not _ROBOT_RE.match(name):
+        if not naming.ROBOT_BODY.match(name):
             continue
         element = f'<body name="{name}">'
         joints = [j for j in range(model.njnt) if model.jnt_bodyid[j] == b]
@@ -518,7 +503,7 @@ def _robots(model: mujoco.MjModel, data: mujoco.MjData, label: str) -> list[Robo
 def _arcs(model: mujoco.MjModel, data: mujoco.MjData, label: str) -> list[Arc]:
     ends: dict[str, dict[str, np.ndarray]] = {}
     for s in range(model.nsite):
-        match = _ARC_RE.match(_name(model, mujoco.mjtObj.mjOBJ_SITE, s))
+        match = naming.ARC_SITE.match(_name(model, mujoco.mjtObj.mjOBJ_SITE, s))
         if match:
             arc_id, which = match.groups()
             ends.setdefault(arc_id, {})[which] = data.site_xpos[s, :2].copy()
@@ -546,7 +531,7 @@ def _obstacles(model: mujoco.MjModel, data: mujoco.MjData, label: str) -> list[O
     obstacles = []
     for g in range(model.ngeom):
         name = _name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
-        if not _OBSTACLE_RE.match(name):
+        if not naming.OBSTACLE_GEOM.match(name):
             continue
         if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CYLINDER:
             kind = mujoco.mjtGeom(model.geom_type[g]).name.removeprefix("mjGEOM_").lower()
@@ -581,7 +566,7 @@ def _wall_candidates(model: mujoco.MjModel) -> np.ndarray:
     """(ngeom,) bool: static geoms that are not obstacles (walls, if they collide with the robots)."""
     static = model.body_weldid[model.geom_bodyid] == 0
     names = (_name(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(model.ngeom))
-    return static & np.array([not _OBSTACLE_RE.match(n) for n in names], bool)
+    return static & np.array([not naming.OBSTACLE_GEOM.match(n) for n in names], bool)
 
 
 def _collides_with(model: mujoco.MjModel, geom: int) -> np.ndarray:
@@ -692,19 +677,13 @@ def _check_layout(
                     )
 
 
-def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    d = b - a
-    t = float(np.clip(np.dot(p - a, d) / np.dot(d, d), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a + t * d)))
-
-
 def _seams_through_obstacles(robots: list[Robot], arcs: list[Arc], obstacles: list[Obstacle]) -> list[str]:
     """A seam whose middle passes through an obstacle: legitimate, but its welder is held against it."""
     reach = max(r.radius_m for r in robots)
     notes = []
     for arc in arcs:
         for o in obstacles:
-            if _point_segment_distance(o.center, arc.start, arc.end) < o.radius_m + reach:
+            if point_segment_distance(o.center, arc.start, arc.end) < o.radius_m + reach:
                 notes.append(
                     f"arc '{arc.name}' passes through <geom name=\"{o.name}\">: its welder is held on the seam and "
                     "touches the obstacle (r_c fires); move the arc or the obstacle unless the cell means it"
@@ -752,15 +731,15 @@ def _near_misses(model: mujoco.MjModel) -> list[str]:
 
     for b in range(1, model.nbody):
         name = _name(model, mujoco.mjtObj.mjOBJ_BODY, b)
-        if name and not _ROBOT_RE.match(name) and close(name, "robot"):
+        if name and not naming.ROBOT_BODY.match(name) and close(name, "robot"):
             notes.append(f"<body name=\"{name}\"> looks like a robot but is ignored; robot bodies are named robot_ID")
     for g in range(model.ngeom):
         name = _name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
-        if name and not _OBSTACLE_RE.match(name) and close(name, "obstacle"):
+        if name and not naming.OBSTACLE_GEOM.match(name) and close(name, "obstacle"):
             notes.append(f"<geom name=\"{name}\"> looks like an obstacle but is ignored; obstacles are named obstacle_ID")
     for s in range(model.nsite):
         name = _name(model, mujoco.mjtObj.mjOBJ_SITE, s)
-        if name and not _ARC_RE.match(name) and close(name, "arc"):
+        if name and not naming.ARC_SITE.match(name) and close(name, "arc"):
             notes.append(f"<site name=\"{name}\"> looks like an arc endpoint but is ignored; arcs are arc_ID_start / arc_ID_end")
     return notes
 
@@ -772,7 +751,7 @@ def _decorate(spec: mujoco.MjSpec, arcs: list[Arc]) -> None:
     """Add the rendering-only pieces: a seam capsule per arc and the top camera."""
     for arc in arcs:
         spec.worldbody.add_geom(
-            name=f"arc_{arc.name}_seam",
+            name=naming.arc_seam(arc.name),
             type=mujoco.mjtGeom.mjGEOM_CAPSULE,
             fromto=[arc.start[0], arc.start[1], 0.005, arc.end[0], arc.end[1], 0.005],
             size=[SEAM_RADIUS_M, 0, 0],

@@ -17,7 +17,7 @@ import numpy as np
 from weldcell.planning.plan import PlanConfig, plan_scene
 
 DEFAULT_SIZES: tuple[tuple[int, int, int], ...] = ((2, 2, 1), (3, 4, 2), (4, 6, 3), (4, 8, 4), (5, 10, 4), (6, 12, 5))
-"""(robots, arcs, obstacles) of the cells measured, up to the 6 x 12 the issue asks for."""
+"""(robots, arcs, obstacles) of the cells measured, from 2 robots and 2 arcs up to 6 robots and 12 arcs."""
 
 
 @dataclass(frozen=True)

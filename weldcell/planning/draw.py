@@ -6,7 +6,7 @@ from pathlib import Path
 
 from weldcell.errors import OptionError
 from weldcell.planning.plan import Plan, inflated_obstacles
-from weldcell.scene import WORKSPACE_HALF_M, Scene
+from weldcell.scene import Scene
 
 
 def draw_plan(plan: Plan, scene: Scene, out: str | Path, dpi: int = 150) -> Path:
@@ -25,8 +25,8 @@ def draw_plan(plan: Plan, scene: Scene, out: str | Path, dpi: int = 150) -> Path
     out = Path(out)
     colours = [tuple(c[:3]) for c in scene_robot_colours(scene)]
     fig, ax = plt.subplots(figsize=(7.6, 6.4), layout="constrained")
-    w = WORKSPACE_HALF_M
-    ax.add_patch(Rectangle((-w, -w), 2 * w, 2 * w, fill=False, lw=2, color="0.3"))
+    ws = scene.workspace
+    ax.add_patch(Rectangle((ws.x_min, ws.y_min), ws.width_m, ws.height_m, fill=False, lw=2, color="0.3"))
     radius = scene.robots[0].radius_m
     _, inflated = inflated_obstacles(scene, radius, plan.config.margin_m)
     for o, r_in in zip(scene.obstacles, inflated):
@@ -45,8 +45,8 @@ def draw_plan(plan: Plan, scene: Scene, out: str | Path, dpi: int = 150) -> Path
             ax.plot(pts[:, 0], pts[:, 1], "-", color=color, lw=1.5, label=route.robot if k == 0 else None)
             arc = scene.arcs[leg.arc_index]
             ax.plot([arc.start[0], arc.end[0]], [arc.start[1], arc.end[1]], "-", color=color, lw=4, alpha=0.5)
-    ax.set_xlim(-w - 0.05, w + 0.05)
-    ax.set_ylim(-w - 0.05, w + 0.05)
+    ax.set_xlim(ws.x_min - 0.05, ws.x_max + 0.05)
+    ax.set_ylim(ws.y_min - 0.05, ws.y_max + 0.05)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")

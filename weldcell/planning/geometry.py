@@ -31,10 +31,15 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from weldcell.geometry import segment_clearance
+
 TOLERANCE_M = 1e-9
 """Slack for touching: a tangent segment touches its disk at distance r (up to rounding)."""
 
 _TWO_PI = 2.0 * math.pi
+
+Box = tuple[float, float] | tuple[np.ndarray, np.ndarray]
+"""(lo, hi) bounds of the robot's centre: two numbers for both axes, or two (2,) arrays, one bound per axis (x, y)."""
 
 
 @dataclass(frozen=True)
@@ -120,22 +125,11 @@ def _on_circle(center: tuple[float, float], radius: float, angle: float) -> tupl
     return (center[0] + radius * math.cos(angle), center[1] + radius * math.sin(angle))
 
 
-def segment_clearance(a: np.ndarray, b: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """(k,) distance from each disk centre to segment a-b, minus the disk's radius (<0: it crosses)."""
-    if len(centers) == 0:
-        return np.zeros(0)
-    d = b - a
-    dd = float(d @ d)
-    t = np.zeros(len(centers)) if dd == 0.0 else np.clip((centers - a) @ d / dd, 0.0, 1.0)
-    closest = a + t[:, None] * d
-    return np.linalg.norm(centers - closest, axis=1) - radii
-
-
 def _ccw(angle: float) -> float:
     return angle % _TWO_PI
 
 
-def _arc_free(i: int, a0: float, sweep: float, centers: np.ndarray, radii: np.ndarray, box: tuple[float, float]) -> bool:
+def _arc_free(i: int, a0: float, sweep: float, centers: np.ndarray, radii: np.ndarray, box: Box) -> bool:
     """True when the counter-clockwise arc on disk i from a0 over ``sweep`` leaves every other disk and the box."""
     c, r = centers[i], radii[i]
     # Box: the arc's extreme points are its ends and any axis direction it passes.
@@ -171,7 +165,7 @@ class TangentGraph:
 
     ``points`` (p, 2) are the places paths start and end; ``centers`` (k, 2)
     and ``radii`` (k,) the inflated obstacles; ``box`` the (lo, hi) bounds of
-    the robot's centre on both axes. :meth:`path` and :meth:`distances` answer
+    the robot's centre (:data:`Box`: the same on both axes, or per axis). :meth:`path` and :meth:`distances` answer
     queries between the points.
     """
 
@@ -180,7 +174,7 @@ class TangentGraph:
         points: np.ndarray,
         centers: np.ndarray,
         radii: np.ndarray,
-        box: tuple[float, float] = (-math.inf, math.inf),
+        box: Box = (-math.inf, math.inf),
     ) -> None:
         self.points = np.asarray(points, float).reshape(-1, 2)
         self.centers = np.asarray(centers, float).reshape(-1, 2)
@@ -327,7 +321,7 @@ def shortest_path(
     goal: np.ndarray,
     centers: np.ndarray,
     radii: np.ndarray,
-    box: tuple[float, float] = (-math.inf, math.inf),
+    box: Box = (-math.inf, math.inf),
 ) -> Path | None:
     """The shortest path from ``start`` to ``goal`` around the disks (None if there is none)."""
     graph = TangentGraph(np.array([start, goal], float), centers, radii, box)

@@ -81,9 +81,9 @@ def _scene_key(scene: Scene) -> bytes:
 
 def reference_for_env(env, config: PlanConfig | None = None) -> PlannerReference:
     """The reference for a PettingZoo env right after ``reset`` (its true start positions and task options)."""
-    task = env.task
-    cfg = config or PlanConfig.for_task(task.config)
-    return planner_reference(task.scene, task.positions, cfg)
+    cell = env.task.snapshot()
+    cfg = config or PlanConfig.for_task(cell)
+    return planner_reference(cell.scene, cell.positions, cfg)
 
 
 def quality_ratios(

@@ -26,11 +26,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from weldcell import naming
 from weldcell.errors import OptionError, SceneError
 from weldcell.planning.assignment import AssignmentProblem, solve_exact, solve_heuristic
-from weldcell.planning.geometry import Path, TangentGraph
+from weldcell.planning.geometry import Box, Path, TangentGraph
 from weldcell.planning.timing import MotionLimits, travel_time_s
-from weldcell.scene import WORKSPACE_HALF_M, Scene
+from weldcell.scene import Scene
 
 OBJECTIVES = ("length", "makespan")
 """What a plan minimises: total path length (m) or makespan (s)."""
@@ -79,7 +80,10 @@ class PlanConfig:
 
     @classmethod
     def for_task(cls, task_config, **overrides) -> PlanConfig:
-        """The planner options matching a :class:`weldcell.task.TaskConfig` (weld speed, timestep, speed limit)."""
+        """The planner options matching a task's weld speed, control timestep and speed limit.
+
+        ``task_config`` is a :class:`weldcell.task.TaskConfig` or a :class:`weldcell.snapshot.CellSnapshot`
+        (both have ``weld_speed_mps``, ``control_timestep_s`` and ``velocity_limit_mps``)."""
         return cls(
             weld_speed_mps=task_config.weld_speed_mps,
             control_timestep_s=task_config.control_timestep_s,
@@ -257,13 +261,13 @@ def inflated_obstacles(scene: Scene, robot_radius_m: float, margin_m: float) -> 
 def planning_disks(
     scene: Scene, robot_radius_m: float, margin_m: float, points: np.ndarray, labels: list[str] | None = None,
     notes: list[str] | None = None,
-) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+) -> tuple[np.ndarray, np.ndarray, Box]:
     """(centres, radii, box) the roadmap plans around, for a robot that must visit ``points``.
 
     Obstacles are grown by the robot's radius plus ``margin_m``; where a point
     to visit lies inside that margin, the obstacle keeps half the point's
     clearance instead (and a note says so). A point in contact is a SceneError.
-    The box bounds the robot's centre: the walls less radius and margin.
+    The box bounds the robot's centre, per axis: the scene's workspace (its walls) less radius and margin.
     """
     points = np.asarray(points, float).reshape(-1, 2)
     labels = labels or [f"point ({p[0]:+.3f}, {p[1]:+.3f})" for p in points]
@@ -286,9 +290,12 @@ def planning_disks(
                 f"{labels[j]} lies {dist[j] - contact:.3f} m from {o.name}, inside the margin: "
                 f"that obstacle is kept {radii[i] - contact:.3f} m clear instead"
             )
-    half = WORKSPACE_HALF_M - robot_radius_m - margin_m
-    lo = min(-half, float(points.min()) if len(points) else -half)
-    hi = max(half, float(points.max()) if len(points) else half)
+    ws = scene.workspace
+    lo = np.array([ws.x_min, ws.y_min]) + robot_radius_m + margin_m
+    hi = np.array([ws.x_max, ws.y_max]) - robot_radius_m - margin_m
+    if len(points):
+        # A point the robot must visit closer to a wall than that widens the box to it (it is reachable).
+        lo, hi = np.minimum(lo, points.min(axis=0)), np.maximum(hi, points.max(axis=0))
     return centers, radii, (lo, hi)
 
 
@@ -299,7 +306,8 @@ def _roadmap(
     arc_ends = np.array([scene.arcs[k].end for k in arcs], float).reshape(-1, 2)
     points = np.concatenate([starts, arc_starts, arc_ends])
     labels = [f"start of {r.name}" for r in scene.robots]
-    labels += [f"arc_{scene.arcs[k].name}_start" for k in arcs] + [f"arc_{scene.arcs[k].name}_end" for k in arcs]
+    labels += [naming.arc_site(scene.arcs[k].name, "start") for k in arcs]
+    labels += [naming.arc_site(scene.arcs[k].name, "end") for k in arcs]
     centers, radii, box = planning_disks(scene, robot_radius_m, margin_m, points, labels, notes)
     return _Roadmap(TangentGraph(points, centers, radii, box), len(starts), len(arcs))
 

@@ -12,7 +12,9 @@ Per control step and free robot (the simulator moves welding robots itself):
 - **Force.** Dead-beat on velocity: u = (v_ref - v) / dt, clipped to [-1, 1]
   per axis. With the scaled profile this stays inside the bounds.
 
-The plan is made at the first step of an episode from the true start state.
+The policy reads the cell only through the task's read-only snapshot
+(:class:`~weldcell.snapshot.CellSnapshot`, one per step). The plan is made at
+the first step of an episode from the true start state.
 The simulator captures an arc whenever a free robot passes within the
 capture radius of an unclaimed start, so events can differ from the plan (a
 path brushing another arc's start). When an arc is captured by a robot the
@@ -26,7 +28,8 @@ Robots do not plan around each other; three rules keep them apart:
 - **Yielding.** A free robot predicts its own motion along its path and that
   of every higher-priority robot: welders ride their seam at weld speed;
   robots with a lower index follow their path, speeding up and slowing down
-  as their profile says, and capture any unclaimed start they pass. If the
+  as their profile says, and capture any unclaimed start they pass (as
+  :func:`weldcell.welding.capture` decides, asked of a copy of the state). If the
   gap would fall below ``yield_distance_m`` (plus both radii) while closing
   in, the robot stops on its path; if the other one would hit it even then (a
   welder cannot stop), it steps aside, square to the other's motion, where
@@ -51,7 +54,7 @@ from weldcell.errors import WeldcellError
 from weldcell.planning.geometry import Path, TangentGraph
 from weldcell.planning.plan import Leg, Plan, PlanConfig, plan_scene, planning_disks
 from weldcell.planning.timing import MotionLimits, SpeedProfile, travel_time_s
-from weldcell.scene import WORKSPACE_HALF_M
+from weldcell.snapshot import CellSnapshot
 
 
 @dataclass(frozen=True)
@@ -165,27 +168,28 @@ class PlannerPolicy:
         self.replans = 0
 
     def reset(self, env) -> None:
-        self.env = env
         self.task = env.task
-        self.scene = env.task.scene
+        """Where the snapshots come from (any object with ``snapshot() -> CellSnapshot``)."""
+        self.cell: CellSnapshot = self.task.snapshot()
+        """The cell as of this control step (taken afresh at every :meth:`act`); the policy reads nothing else."""
         self.agents = list(env.possible_agents)
-        task_cfg = self.task.config
+        cell = self.cell
         if self.base_config is None:
-            self.config = PlanConfig.for_task(task_cfg)
+            self.config = PlanConfig.for_task(cell)
         else:
             # The env's weld speed and timestep win: the plan must describe this simulator.
-            self.config = replace(self.base_config, weld_speed_mps=task_cfg.weld_speed_mps, control_timestep_s=task_cfg.control_timestep_s)
-        self.dt = task_cfg.control_timestep_s
+            self.config = replace(self.base_config, weld_speed_mps=cell.weld_speed_mps, control_timestep_s=cell.control_timestep_s)
+        self.dt = cell.control_timestep_s
         self.limits = self.config.limits.scaled(self.tracking.speed_scale)
         self.plan = None
         self.plans: list[Plan] = []
         self.replans = 0
-        n = self.task.n_robots
+        n = self.cell.n_robots
         self.queue: list[list[Leg]] = [[] for _ in range(n)]
         self.current: list[int] = [-1] * n  # arc being welded (as planned), -1 if none
         self.trackers: list[_LegTracker | None] = [None] * n
         self.owner: dict[int, int] = {}  # arc index -> robot the plan gives it to
-        self.hold = self.task.positions.copy()
+        self.hold = self.cell.positions.copy()
         self._last_blockers: tuple = ()
         self._fresh = True
         self.braking: list[_LegTracker | None] = [None] * n  # old path to brake along after a replan
@@ -195,30 +199,30 @@ class PlannerPolicy:
     # --- planning -----------------------------------------------------------
 
     def _replan(self) -> None:
-        t, state = self.task, self.task.state
-        n = t.n_robots
-        starts = t.positions.copy()
+        cell, state = self.cell, self.cell.state
+        n = cell.n_robots
+        starts = cell.positions.copy()
         ready = np.zeros(n)
         old = list(self.trackers)
         heads = [q[0].arc_index if q else -1 for q in self.queue]
         for i in range(n):
             arc = int(state.robot_arc[i])
             if arc != welding.FREE:
-                starts[i] = t.geometry.ends[arc]
-                remaining = (1.0 - state.arc_progress[arc]) * t.geometry.lengths[arc]
-                ready[i] = remaining / t.config.weld_speed_mps
+                starts[i] = cell.arc_ends[arc]
+                remaining = (1.0 - state.arc_progress[arc]) * cell.arc_lengths[arc]
+                ready[i] = remaining / cell.weld_speed_mps
             elif old[i] is not None:
                 # A moving robot cannot turn on the spot: plan from where it stops, braking along its path.
-                speed = float(np.linalg.norm(t.velocities[i]))
+                speed = float(np.linalg.norm(cell.velocities[i]))
                 stop = old[i].s + speed**2 / (2.0 * self.limits.u_max_mps2)
                 starts[i] = old[i].at(min(stop, old[i].length_m))[0]
         todo = np.flatnonzero(state.arc_status == welding.UNWELDED).tolist()
-        plan = plan_scene(self.scene, starts, self.config, arcs=todo, ready_s=ready)
+        plan = plan_scene(cell.scene, starts, self.config, arcs=todo, ready_s=ready)
         if self.plan is not None:
             self.replans += 1
         self.plan = plan
         self.plans.append(plan)
-        self.owner = {k: int(state.arc_robot[k]) for k in range(t.n_arcs) if state.arc_status[k] != welding.UNWELDED}
+        self.owner = {k: int(state.arc_robot[k]) for k in range(cell.n_arcs) if state.arc_status[k] != welding.UNWELDED}
         for route in plan.routes:
             i = route.robot_index
             self.queue[i] = list(route.legs)
@@ -230,7 +234,7 @@ class PlannerPolicy:
             if self.current[i] == welding.FREE and old[i] is not None:
                 if self.queue[i] and self.queue[i][0].arc_index == heads[i]:
                     self.trackers[i] = old[i]  # same target: carry on along the same path
-                elif float(np.linalg.norm(t.velocities[i])) > self.tracking.stopped_mps:
+                elif float(np.linalg.norm(cell.velocities[i])) > self.tracking.stopped_mps:
                     self.braking[i] = old[i]
         self._fresh = True
 
@@ -238,7 +242,7 @@ class PlannerPolicy:
         return _LegTracker(legs[0].path, self.limits, self.tracking.sample_step_m) if legs else None
 
     def _deviated(self) -> bool:
-        state = self.task.state
+        state = self.cell.state
         for i in np.flatnonzero(state.robot_arc != welding.FREE):
             arc = int(state.robot_arc[i])
             if self.current[i] != arc and (not self.queue[i] or self.queue[i][0].arc_index != arc):
@@ -252,8 +256,8 @@ class PlannerPolicy:
 
     def _advance_queues(self) -> None:
         """Move each robot's plan on when the simulator has it start or finish an arc."""
-        state = self.task.state
-        for i in range(self.task.n_robots):
+        state = self.cell.state
+        for i in range(self.cell.n_robots):
             arc = int(state.robot_arc[i])
             if arc != welding.FREE:
                 if self.current[i] != arc:
@@ -265,43 +269,43 @@ class PlannerPolicy:
             elif self.current[i] != welding.FREE or self.trackers[i] is None:
                 # Just finished a seam (or nothing to track yet): head for the next planned arc.
                 if self.current[i] != welding.FREE:
-                    self.hold[i] = self.task.geometry.ends[self.current[i]]
+                    self.hold[i] = self.cell.arc_ends[self.current[i]]
                 self.current[i] = welding.FREE
                 self.queue[i] = [leg for leg in self.queue[i] if state.arc_status[leg.arc_index] == welding.UNWELDED]
                 self.trackers[i] = self._tracker(self.queue[i])
 
     def _parked(self) -> list[int]:
         """Robots standing still for good: free, with nothing left to weld."""
-        state = self.task.state
-        return [j for j in range(self.task.n_robots) if state.robot_arc[j] == welding.FREE and self.trackers[j] is None]
+        state = self.cell.state
+        return [j for j in range(self.cell.n_robots) if state.robot_arc[j] == welding.FREE and self.trackers[j] is None]
 
     def _seam_ahead(self, j: int) -> np.ndarray:
         """(k, 2) points on the rest of the seam welder j is on, from where it is to the end."""
-        t = self.task
-        arc = int(t.state.robot_arc[j])
-        rest = (1.0 - t.state.arc_progress[arc]) * t.geometry.lengths[arc]
+        cell = self.cell
+        arc = int(cell.state.robot_arc[j])
+        rest = (1.0 - cell.state.arc_progress[arc]) * cell.arc_lengths[arc]
         s = np.linspace(0.0, rest, max(2, int(np.ceil(rest / self.tracking.seam_spacing_m)) + 1))
-        return t.positions[j] + s[:, None] * t.geometry.directions[arc]
+        return cell.positions[j] + s[:, None] * cell.arc_directions[arc]
 
     def _path_to(self, i: int, goal: np.ndarray, parked: list[int], welders: list[int] = ()) -> Path | None:
         """Shortest path for robot i from where it is to ``goal``, around the obstacles, the parked
         robots and the rest of the seams of ``welders``."""
-        t = self.task
-        p = t.positions[i].copy()
+        cell = self.cell
+        p = cell.positions[i].copy()
         try:
-            centers, radii, box = planning_disks(self.scene, t.robot_radii[i], self.config.margin_m, np.array([p, goal]))
+            centers, radii, box = planning_disks(cell.scene, cell.robot_radii[i], self.config.margin_m, np.array([p, goal]))
         except WeldcellError:
             return None
         where, contact, keep = [], [], []
         for j in parked:
             if j != i:
-                where.append(t.positions[j][None, :])
-                contact.append(np.array([t.robot_radii[i] + t.robot_radii[j]]))
+                where.append(cell.positions[j][None, :])
+                contact.append(np.array([cell.robot_radii[i] + cell.robot_radii[j]]))
                 keep.append(np.array([self.config.margin_m]))
         for j in welders:
             seam = self._seam_ahead(j)
             where.append(seam)
-            contact.append(np.full(len(seam), t.robot_radii[i] + t.robot_radii[j]))
+            contact.append(np.full(len(seam), cell.robot_radii[i] + cell.robot_radii[j]))
             # A moving welder: pass it wider than the yielding distance, or we would stop for it anyway.
             keep.append(np.full(len(seam), max(self.config.margin_m, self.tracking.yield_distance_m + 0.01)))
         if where:
@@ -316,24 +320,24 @@ class PlannerPolicy:
     def _avoid_blockers(self, parked: list[int]) -> None:
         """Detour robots whose remaining path runs into a parked robot, or along a seam being welded
         when going round is quicker than waiting for the welder to pass."""
-        t, tr = self.task, self.tracking
-        welders = [j for j in range(t.n_robots) if t.state.robot_arc[j] != welding.FREE]
-        for i in range(t.n_robots):
+        cell, tr = self.cell, self.tracking
+        welders = [j for j in range(cell.n_robots) if cell.state.robot_arc[j] != welding.FREE]
+        for i in range(cell.n_robots):
             tracker = self.trackers[i]
-            if tracker is None or self.braking[i] is not None or t.state.robot_arc[i] != welding.FREE:
+            if tracker is None or self.braking[i] is not None or cell.state.robot_arc[i] != welding.FREE:
                 continue
             rest = tracker.points[tracker.index :]
-            reach = t.robot_radii[i] + tr.parked_clearance_m
-            blocked = [j for j in parked if j != i and np.linalg.norm(rest - t.positions[j], axis=1).min() < reach + t.robot_radii[j]]
+            reach = cell.robot_radii[i] + tr.parked_clearance_m
+            blocked = [j for j in parked if j != i and np.linalg.norm(rest - cell.positions[j], axis=1).min() < reach + cell.robot_radii[j]]
             wait, crossing = 0.0, []
             for j in welders:
                 seam = self._seam_ahead(j)
-                close = np.linalg.norm(rest[:, None, :] - seam[None, :, :], axis=2).min(axis=0) < reach + t.robot_radii[j]
+                close = np.linalg.norm(rest[:, None, :] - seam[None, :, :], axis=2).min(axis=0) < reach + cell.robot_radii[j]
                 if close.any():
                     crossing.append(j)
                     # The welder clears our path once it passes the last seam point near it.
                     last = int(np.flatnonzero(close)[-1])
-                    wait = max(wait, (last + 1) * tr.seam_spacing_m / t.config.weld_speed_mps)
+                    wait = max(wait, (last + 1) * tr.seam_spacing_m / cell.weld_speed_mps)
             if not blocked and not crossing:
                 continue
             path = self._path_to(i, tracker.goal, parked, crossing)
@@ -347,17 +351,17 @@ class PlannerPolicy:
 
     def _predict(self, j: int, times: np.ndarray, min_speed: float = 0.0) -> np.ndarray:
         """(k, 2) where robot j will be at ``times`` (s) from now, by its own rule of motion."""
-        t = self.task
-        state = t.state
+        cell = self.cell
+        state = cell.state
         arc = int(state.robot_arc[j])
         if arc != welding.FREE:
-            remaining = (1.0 - state.arc_progress[arc]) * t.geometry.lengths[arc]
-            s = np.minimum(t.config.weld_speed_mps * times, remaining)
-            return t.positions[j] + s[:, None] * t.geometry.directions[arc]
+            remaining = (1.0 - state.arc_progress[arc]) * cell.arc_lengths[arc]
+            s = np.minimum(cell.weld_speed_mps * times, remaining)
+            return cell.positions[j] + s[:, None] * cell.arc_directions[arc]
         tracker = self.trackers[j]
         if tracker is None:
-            return np.repeat(t.positions[j][None, :], len(times), axis=0)
-        speed = max(float(np.linalg.norm(t.velocities[j])), min_speed)
+            return np.repeat(cell.positions[j][None, :], len(times), axis=0)
+        speed = max(float(np.linalg.norm(cell.velocities[j])), min_speed)
         if j in self._stopping or self.braking[j] is not None:
             # It brakes this step (it yields, or turns after a replan): it covers v^2 / 2a at most.
             a = self.limits.u_max_mps2
@@ -370,29 +374,43 @@ class PlannerPolicy:
             v = max(min(speed + a * times[k - 1], planned), min_speed)
             dist[k] = dist[k - 1] + v * (times[k] - times[k - 1])
         where = tracker.ahead(tracker.s, dist)
-        # Passing within the capture radius of an unclaimed start (its goal's, or another's on the
-        # way), the simulator makes it weld that arc: it jumps to the start and rides the seam.
-        open_arcs = np.flatnonzero(state.arc_status == welding.UNWELDED)
-        if open_arcs.size:
-            d = np.linalg.norm(where[:, None, :] - t.geometry.starts[open_arcs][None, :, :], axis=2)
-            hit = d.min(axis=1) <= t.config.capture_radius_m
-            if hit.any():
-                k0 = int(np.argmax(hit))
-                arc = int(open_arcs[int(np.argmin(d[k0]))])
-                ride = np.minimum(t.config.weld_speed_mps * (times[k0:] - times[k0]), t.geometry.lengths[arc])
-                where[k0:] = t.geometry.starts[arc] + ride[:, None] * t.geometry.directions[arc]
+        # Passing over an unclaimed start (its goal's, or another's on the way), the simulator makes it
+        # weld that arc: it jumps to the start and rides the seam. The simulator's own rule says when.
+        k0, arc = self._first_capture(j, where)
+        if arc is not None:
+            ride = np.minimum(cell.weld_speed_mps * (times[k0:] - times[k0]), cell.arc_lengths[arc])
+            where[k0:] = cell.arc_starts[arc] + ride[:, None] * cell.arc_directions[arc]
         return where
+
+    def _first_capture(self, j: int, where: np.ndarray) -> tuple[int, int | None]:
+        """(k, arc): the first of the (k, 2) predicted points ``where`` of free robot j at which
+        :func:`weldcell.welding.capture` would hand it an arc, and that arc; (-1, None) for none.
+
+        Asked of a copy of the welding state, the other robots held out of reach.
+        """
+        cell = self.cell
+        if not welding.claimable(cell.state).any():
+            return -1, None
+        probe = cell.state.copy()
+        d_start = np.full((cell.n_robots, cell.n_arcs), np.inf)
+        d_path = np.linalg.norm(where[:, None, :] - cell.arc_starts[None, :, :], axis=2)
+        for k, d in enumerate(d_path):
+            d_start[j] = d
+            captured = welding.capture(probe, d_start, cell.capture_radius_m)
+            if captured:
+                return k, captured[0][1]
+        return -1, None
 
     def _room_to_step(self, i: int, direction: np.ndarray) -> bool:
         """True when robot i can step ``direction`` (unit) a few centimetres without nearing an obstacle or wall."""
-        t = self.task
-        r = t.robot_radii[i]
+        cell = self.cell
+        r = cell.robot_radii[i]
         for d in (0.03, 0.06):
-            q = t.positions[i] + d * direction
-            if np.any(np.abs(q) > WORKSPACE_HALF_M - r - 0.01):
+            q = cell.positions[i] + d * direction
+            if not cell.workspace.contains(q, r + 0.01):
                 return False
-            if len(t.obstacle_centers) and np.any(
-                np.linalg.norm(t.obstacle_centers - q, axis=1) < t.obstacle_radii + r + 0.01
+            if len(cell.obstacle_centers) and np.any(
+                np.linalg.norm(cell.obstacle_centers - q, axis=1) < cell.obstacle_radii + r + 0.01
             ):
                 return False
         return True
@@ -402,9 +420,9 @@ class PlannerPolicy:
 
         A parked robot (``welders_only``) only watches the welders, which cannot stop for it.
         """
-        t, tr = self.task, self.tracking
-        state = t.state
-        p, v = t.positions[i], t.velocities[i]
+        cell, tr = self.cell, self.tracking
+        state = cell.state
+        p, v = cell.positions[i], cell.velocities[i]
         speed = float(np.linalg.norm(v))
         horizon = speed / self.limits.u_max_mps2 + tr.yield_horizon_s
         times = np.arange(0.0, horizon + 1e-9, 0.05)
@@ -414,14 +432,14 @@ class PlannerPolicy:
         along = along + (p - along[0])
         straight = p + times[:, None] * v
         stay = np.repeat(p[None, :], len(times), axis=0)
-        for j in range(t.n_robots):
+        for j in range(cell.n_robots):
             if j == i:
                 continue
             moving = state.robot_arc[j] != welding.FREE or (self.trackers[j] is not None and j < i and not welders_only)
             if not moving:
                 continue
             theirs = self._predict(j, times)
-            near = tr.yield_distance_m + t.robot_radii[i] + t.robot_radii[j]
+            near = tr.yield_distance_m + cell.robot_radii[i] + cell.robot_radii[j]
             for mine in (along, straight):
                 gap = np.linalg.norm(mine - theirs, axis=1)
                 # Only while closing in, so a robot already beside another can move off.
@@ -453,13 +471,13 @@ class PlannerPolicy:
         return None
 
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        t = self.task
+        self.cell = cell = self.task.snapshot()
         if self.plan is None or (self.tracking.replan and self._deviated()):
             self._replan()
         before = [tr for tr in self.trackers]
         self._advance_queues()
         parked = self._parked()
-        blockers = (tuple(parked), tuple(t.state.robot_arc.tolist()))
+        blockers = (tuple(parked), tuple(cell.state.robot_arc.tolist()))
         if blockers != self._last_blockers or any(a is not b for a, b in zip(before, self.trackers)) or self._fresh:
             self._avoid_blockers(parked)
             self._last_blockers, self._fresh = blockers, False
@@ -468,8 +486,8 @@ class PlannerPolicy:
         for i, agent in enumerate(self.agents):
             if agent not in observations:
                 continue
-            p, v = t.positions[i], t.velocities[i]
-            if t.state.robot_arc[i] != welding.FREE:
+            p, v = cell.positions[i], cell.velocities[i]
+            if cell.state.robot_arc[i] != welding.FREE:
                 actions[agent] = np.zeros(2, np.float32)
                 continue
             if self.braking[i] is not None and float(np.linalg.norm(v)) <= self.tracking.stopped_mps:
