@@ -1,15 +1,28 @@
 """MADDPG learns: a small fixed budget on a 2-robot, 2-arc cell without obstacles.
 
 Each robot starts 0.35 m below its own arc (capture radius 0.1 m, start jitter
-0.05 m); the untrained actors weld nothing,
-a trained pair welds both arcs in most evaluation episodes. Small networks
-and short episodes keep this well inside the CI budget (< 60 s on 2 cores).
+0.05 m); the untrained actors weld nothing, a trained pair welds both arcs in
+most evaluation episodes. Small networks and short episodes keep this well
+inside the CI budget (about 15 s on 2 cores).
+
+The outcome of a training run depends on the last bits of the CPU's float
+kernels (summation order differs between AVX-512, AVX2 and plain kernels, and
+training amplifies it), so this test must hold for *any* seed on *any* CPU,
+not for one seed on ours. ``scripts/check_learning_kernels.sh`` runs it for
+seeds 0-9 under ``ATEN_CPU_CAPABILITY=default|avx2`` and ``MKL_CBWR=COMPATIBLE``
+(which emulate other machines' kernels); ``WELDCELL_LEARNING_SEEDS=0-9`` picks
+the seeds here (default: seed 0). Measured over those 40 runs: the best
+checkpoint welded both arcs in 100 % of the 20 evaluation episodes in every
+run, and so did the final one (docs/learner.md), against the 80 % asked below.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
+
+import pytest
 
 import weldcell
 from agents.config import FAST
@@ -31,15 +44,31 @@ CONFIG = dataclasses.replace(
     warmup_episodes=3,
     noise_std_start=0.5,
     noise_std_end=0.1,
-    noise_decay_episodes=40,
+    noise_decay_episodes=60,
     buffer_size=20_000,
-    episodes=100,
-    eval_every_episodes=10,
-    eval_episodes=5,
-    checkpoint_every_episodes=100,
+    episodes=150,
+    # Why these differ from the fast preset (seeds 0-9 x 4 CPU kernels; min over runs of the best
+    # checkpoint's completion): with the critic's gradient clipped at 0.5 (clipped in most updates),
+    # tau 0.01, 100 episodes and a 5-episode selection, one run in ten fell to 60 %; unclipped
+    # with a 20-episode selection, 75 %; with tau 0.05 as well, 85 %; with 150 episodes too, 100 %.
+    grad_clip_norm=0.0,
+    tau=0.05,
+    eval_every_episodes=5,
+    eval_episodes=20,
+    checkpoint_every_episodes=150,
     save_buffer=False,
     seed=0,
 )
+
+
+def _seeds() -> list[int]:
+    """WELDCELL_LEARNING_SEEDS: "0", "0,3,5" or "0-9" (default "0")."""
+    text = os.environ.get("WELDCELL_LEARNING_SEEDS", "0")
+    seeds: list[int] = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        seeds += range(int(lo), int(hi or lo) + 1)
+    return seeds
 
 
 def _completion(env, actors, agents, obs_dim) -> float:
@@ -47,9 +76,10 @@ def _completion(env, actors, agents, obs_dim) -> float:
     return evaluate(env, policy, episodes=20, seed=123).metrics["completion_rate"]
 
 
-def test_maddpg_learns_to_weld_both_arcs(tmp_path, write_scene):
+@pytest.mark.parametrize("seed", _seeds())
+def test_maddpg_learns_to_weld_both_arcs(tmp_path, write_scene, seed):
     scene = write_scene(cell_xml(ROBOTS, ARCS))
-    trainer = Trainer(CONFIG, str(scene), TASK, tmp_path / "run", log=lambda _: None)
+    trainer = Trainer(dataclasses.replace(CONFIG, seed=seed), str(scene), TASK, tmp_path / "run", log=lambda _: None)
     env = weldcell.parallel_env(str(scene), **TASK)
     untrained = _completion(env, trainer.learner.actors, trainer.agents, trainer.obs_dim)
 
@@ -60,8 +90,9 @@ def test_maddpg_learns_to_weld_both_arcs(tmp_path, write_scene):
     from agents import load_policy
 
     best = evaluate(env, load_policy(result.best_checkpoint, device="cpu"), episodes=20, seed=123).metrics
+    final = evaluate(env, load_policy(result.latest_checkpoint, device="cpu"), episodes=20, seed=123).metrics
+    print(f"learning test, seed {seed}: {result.episodes} episodes, {result.updates} updates in {elapsed:.1f} s; "
+          f"completion {untrained:.0%} -> best {best['completion_rate']:.0%}, final {final['completion_rate']:.0%}")
     assert untrained <= 0.1, untrained
     assert best["completion_rate"] >= 0.8, (best, elapsed)
     assert best["arcs_welded_mean"] >= 1.8
-    print(f"learning test: {result.episodes} episodes, {result.updates} updates in {elapsed:.1f} s; "
-          f"completion {untrained:.0%} -> {best['completion_rate']:.0%}")
