@@ -93,6 +93,10 @@ def test_bad_options_raise():
         weldcell.load("paper", capture_radius=0.1)
     with pytest.raises(TypeError, match="unexpected keyword argument 'frameskip'"):  # Python's convention
         weldcell.load("paper", frameskip=4)
+    with pytest.raises(OptionError, match=r"weights=\(1, -1, 1\): the weights of eq. \(2\) must be >= 0"):
+        weldcell.load("paper", weights=(1, -1, 1))
+    with pytest.raises(OptionError, match=r"^weld_speed_mps=-1.0: must be a positive number$"):  # no np.float64(...)
+        weldcell.load("paper", weld_speed_mps=np.float64(-1))
     with pytest.raises(OptionError, match="weld_speed_mps=-1"):
         weldcell.load("paper", weld_speed_mps=-1)
     with pytest.raises(OptionError, match="not a preset"):

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import atexit
 import os
-import re
 import tempfile
 import weakref
 from collections.abc import Callable, Sequence
@@ -39,6 +38,7 @@ from weldcell import _gl  # noqa: F401  (before mujoco: picks MUJOCO_GL)
 import mujoco
 import numpy as np
 
+from weldcell import naming
 from weldcell.errors import OptionError, RenderError
 from weldcell.welding import IN_PROGRESS, UNWELDED, WELDED
 
@@ -71,8 +71,6 @@ ROBOT_PALETTE: tuple[tuple[float, float, float], ...] = (
 )
 _DEFAULT_GEOM_RGBA = np.array([0.5, 0.5, 0.5, 1.0], dtype=np.float32)
 
-_ARC_SITE = re.compile(r"^arc_(.+)_(start|end)$")
-_ROBOT_BODY = re.compile(r"^robot_(.+)$")
 
 
 def backend() -> str:
@@ -173,7 +171,7 @@ def seam_geom_ids(model: mujoco.MjModel) -> list[int]:
     """
     arc_ids: dict[str, None] = {}
     for site_id in range(model.nsite):
-        match = _ARC_SITE.match(model.site(site_id).name)
+        match = naming.ARC_SITE.match(model.site(site_id).name)
         if match:
             arc_ids.setdefault(match.group(1), None)
     return [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"arc_{a}_seam") for a in arc_ids]
@@ -181,7 +179,7 @@ def seam_geom_ids(model: mujoco.MjModel) -> list[int]:
 
 def robot_body_ids(model: mujoco.MjModel) -> list[int]:
     """Ids of the ``robot_<ID>`` bodies, in order of appearance (the robots' order)."""
-    return [b for b in range(model.nbody) if _ROBOT_BODY.match(model.body(b).name)]
+    return [b for b in range(model.nbody) if naming.ROBOT_BODY.match(model.body(b).name)]
 
 
 def geom_colour(model: mujoco.MjModel, geom_id: int) -> tuple[float, float, float] | None:

@@ -75,29 +75,32 @@ class TaskConfig:
         if isinstance(self.weights, str):
             if self.weights not in rewards.WEIGHT_PRESETS:
                 raise OptionError(
-                    f"weights={self.weights!r} is not a preset; use one of {', '.join(rewards.WEIGHT_PRESETS)} or k1,k2,k3"
+                    f"weights={_plain(self.weights)} is not a preset; use one of {', '.join(rewards.WEIGHT_PRESETS)} or k1,k2,k3"
                 )
             self.weights = rewards.WEIGHT_PRESETS[self.weights]
         try:
             weights = tuple(float(w) for w in self.weights)
         except (TypeError, ValueError):
-            raise OptionError(f"weights={self.weights!r}: give three numbers k1,k2,k3 or a preset name") from None
+            raise OptionError(f"weights={_plain(self.weights)}: give three numbers k1,k2,k3 or a preset name") from None
         if len(weights) != 3 or not all(np.isfinite(weights)):
-            raise OptionError(f"weights={self.weights!r}: give three finite numbers k1,k2,k3")
+            raise OptionError(f"weights={_plain(self.weights)}: give three finite numbers k1,k2,k3")
+        if min(weights) < 0:
+            # k2 and k3 scale penalties (r_d, r_c <= 0): a negative weight would reward distance or contact.
+            raise OptionError(f"weights={_plain(self.weights)}: the weights of eq. (2) must be >= 0")
         self.weights = weights
         for name in ("capture_radius_m", "weld_speed_mps", "control_timestep_s", "velocity_limit_mps"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
-                raise OptionError(f"{name}={value!r}: must be a positive number")
+                raise OptionError(f"{name}={_plain(value)}: must be a positive number")
         for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m", "idle_motion_penalty"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
-                raise OptionError(f"{name}={value!r}: must be a number >= 0")
+                raise OptionError(f"{name}={_plain(value)}: must be a number >= 0")
         for name in ("robot_collision_penalty", "team_reward"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise OptionError(f"{name}={getattr(self, name)!r}: must be True or False")
+                raise OptionError(f"{name}={_plain(getattr(self, name))}: must be True or False")
         if not isinstance(self.time_limit_steps, int) or self.time_limit_steps < 1:
-            raise OptionError(f"time_limit_steps={self.time_limit_steps!r}: must be a whole number >= 1")
+            raise OptionError(f"time_limit_steps={_plain(self.time_limit_steps)}: must be a whole number >= 1")
 
     @classmethod
     def from_options(cls, **options) -> TaskConfig:
@@ -111,6 +114,15 @@ class TaskConfig:
                 f"weldcell got an unexpected keyword argument '{unknown[0]}'; the task options are {', '.join(names)}"
             )
         return cls(**options)
+
+
+def _plain(value) -> str:
+    """A value as a user wrote it: 0.5 and (1.0, 2.0), not np.float64(0.5)."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, (tuple, list)):
+        return "(" + ", ".join(_plain(v) for v in value) + ")"
+    return repr(value)
 
 
 class WeldingTask(base.Task):

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from weldcell.cli.train import add_task_flags, task_options_from_args
+from weldcell.cli.options import add_task_flags, task_options_from_args
 from weldcell.errors import OptionError
 
 

@@ -46,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--hold", type=float, default=1.0, help="seconds to hold the final frame (default: %(default)s)")
     parser.add_argument("--no-overlay", action="store_true", help="no step counter, arcs count or legend on the frames")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    from weldcell.cli.train import add_task_flags
+    from weldcell.cli.options import add_task_flags
 
     parser.set_defaults(func=run, _task_fields=add_task_flags(parser, note="default: the checkpoint's, else"))
 
@@ -54,7 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _policy(args: argparse.Namespace):
     """(policy, label, scene, task options): a checkpoint brings its scene and task options."""
     from weldcell.cli.evaluate import load_any_policy
-    from weldcell.cli.train import task_options_from_args
+    from weldcell.cli.options import task_options_from_args
 
     if args.checkpoint is not None and args.policy is not None:
         raise OptionError(f"--policy {args.policy} and --checkpoint {args.checkpoint}: give one of the two")
