@@ -73,4 +73,13 @@ def test_parse_random_scene():
 
 def test_impossible_layout_is_an_option_error():
     with pytest.raises(OptionError, match="could not fit"):
-        generate_scene(2, 200, 0, seed=0, config=GeneratorConfig(tries=50, layouts=2))
+        generate_scene(2, 40, 0, seed=0, config=GeneratorConfig(tries=3, layouts=2))
+
+
+def test_counts_that_cannot_fit_are_refused_at_once():
+    # Before the density check this drew layouts for minutes before giving up.
+    from weldcell.errors import OptionError
+    from weldcell.generator import generate_scene
+
+    with pytest.raises(OptionError, match=r"need 177% of the workspace.*use fewer arcs"):
+        generate_scene(60, 200, 4, seed=0)

@@ -103,6 +103,7 @@ def generate_scene(
     cfg = config or GeneratorConfig()
     where = f"generate --robots {n_robots} --arcs {n_arcs} --obstacles {n_obstacles}"
     _check_counts(n_robots, n_arcs, n_obstacles, where)
+    _check_density(n_robots, n_arcs, n_obstacles, cfg, where)
     rng = np.random.default_rng(seed)
     for _ in range(cfg.layouts):
         layout = _draw_layout(rng, n_robots, n_arcs, n_obstacles, cfg)
@@ -112,6 +113,31 @@ def generate_scene(
         f"{where} --seed {seed}: could not fit the layout in the workspace after {cfg.layouts} tries; "
         "use fewer or smaller arcs and obstacles"
     )
+
+
+MAX_PACKING = 0.5
+"""Random sequential placement fills at most about half the plane (the jamming limit of discs is
+0.547), so a layout whose keep-out areas need more than this fraction of the workspace never fits."""
+
+
+def _check_density(n: int, m: int, k: int, cfg: GeneratorConfig, where: str) -> None:
+    """Refuse at once the counts whose keep-out areas cannot fit, instead of drawing for minutes.
+
+    Each seam with half its gap around it (a capsule of the shortest seam length), each robot start
+    with half its gap, and each obstacle grown by half its gap must not overlap, so their areas add up.
+    """
+    side = 2.0 * (WORKSPACE_HALF_M - cfg.inset_m)
+    g_arc, g_robot = cfg.arc_gap_m / 2, cfg.robot_gap_m / 2
+    arcs = m * (cfg.arc_length_m[0] * 2 * g_arc + math.pi * g_arc**2)
+    robots = n * math.pi * g_robot**2
+    obstacles = k * math.pi * (cfg.obstacle_radius_m[0] + cfg.obstacle_gap_m / 2) ** 2
+    needed = (arcs + robots + obstacles) / (side + 2 * g_arc) ** 2
+    if needed > MAX_PACKING:
+        raise OptionError(
+            f"{where}: the seams, robots and obstacles need {needed:.0%} of the workspace at the generator's "
+            f"spacings, more than the {MAX_PACKING:.0%} random placement can fill; use fewer arcs, robots or "
+            "obstacles (or write the cell by hand)"
+        )
 
 
 def random_scene(n_robots: int, n_arcs: int, n_obstacles: int, seed: int = 0, config: GeneratorConfig | None = None):
