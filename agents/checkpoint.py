@@ -5,21 +5,21 @@ progress and RNG states, the train config, the task options and the scene, so
 ``weldcell train --resume`` and ``weldcell evaluate`` need nothing else. It is
 written to a temp file in the same folder and moved into place with
 ``os.replace``, so a crash or Ctrl-C mid-write leaves the previous file intact.
-:func:`atomic_write` is the one place that does this, for every file of a run
-folder (checkpoints, replay buffer, config, rewritten metrics).
+:func:`weldcell.files.atomic_write` is the one place that does this, for every
+file of a run folder (checkpoints, replay buffer, config, rewritten metrics)
+and for the simulation's own outputs (evaluation JSON, generated scenes).
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from weldcell.errors import CheckpointError
+from weldcell.files import TMP_SUFFIX, atomic_write, remove_stale_temp_files  # noqa: F401  (the one writer)
 
 FORMAT = "weldcell-maddpg"
 """Value of the ``format`` key that marks a weldcell MADDPG checkpoint."""
@@ -27,65 +27,6 @@ VERSION = 1
 """Layout version of the payload; bumped when the keys change."""
 
 REQUIRED_KEYS = ("format", "version", "config", "task", "scene", "agents", "obs_dim", "act_dim", "learner", "progress")
-
-
-TMP_SUFFIX = ".tmp"
-"""Temp files of :func:`atomic_write` are ``.<name>.<random>.tmp`` beside their target."""
-
-
-def atomic_write(path: Path, write: Callable[[Any], Any], before_replace: Callable[[], None] | None = None) -> None:
-    """Call ``write(file)`` on a temp file beside ``path``, fsync it, then os.replace it onto ``path``.
-
-    The one atomic writer of the project's run folders: a crash at any moment
-    leaves either the previous ``path`` or the new one, never a mix (at worst a
-    stale temp file, which :func:`remove_stale_temp_files` clears).
-    ``before_replace`` runs once the temp file is complete, just before the replace.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TMP_SUFFIX)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        if before_replace is not None:
-            before_replace()
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(folder: Path) -> None:
-    # The rename itself must reach the disk before the next file claims it happened.
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # some filesystems cannot fsync a folder; the rename is still atomic
-    finally:
-        os.close(fd)
-
-
-def remove_stale_temp_files(folder: Path) -> list[Path]:
-    """Delete the temp files an interrupted :func:`atomic_write` left in ``folder``; returns them.
-
-    Call it only while holding the run folder's lock, so no live writer owns them.
-    """
-    removed = []
-    for tmp in sorted(Path(folder).glob(f".*{TMP_SUFFIX}")):
-        try:
-            tmp.unlink()
-            removed.append(tmp)
-        except FileNotFoundError:
-            pass
-    return removed
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from weldcell.files import atomic_write
 from weldcell.policies import Policy
 
 
@@ -232,8 +233,8 @@ class Evaluation:
 
     def write_json(self, path: str | os.PathLike) -> Path:
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        text = json.dumps(self.to_dict(), indent=2) + "\n"
+        atomic_write(path, lambda f: f.write(text.encode()))
         return path
 
 

@@ -36,6 +36,7 @@ import numpy as np
 
 from weldcell import naming
 from weldcell.errors import OptionError, SceneError
+from weldcell.files import atomic_write
 from weldcell.geometry import point_segment_distance, segment_clearance, segment_distance
 from weldcell.planning.geometry import TangentGraph
 from weldcell.scene import ASSETS_DIR, WORKSPACE_HALF_M
@@ -160,8 +161,7 @@ def write_scene(spec: mujoco.MjSpec, path: str | Path) -> Path:
         "     arcs arc_ID_start / arc_ID_end); edit freely, then check with `weldcell scene check FILE`. -->\n"
     )
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(header + xml)
+        atomic_write(path, lambda f: f.write((header + xml).encode()))
     except OSError as exc:
         raise SceneError(f"{path}: cannot write the scene ({exc.strerror}); pick a writable --out path") from None
     return path
