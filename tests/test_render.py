@@ -537,3 +537,16 @@ def test_cli_plot_rewards_keeps_runs_whose_folders_share_a_name(tmp_path, capsys
     assert main(["plot", "rewards", *runs, "--out", str(out)]) == 0 and out.is_file()
     err = _one_line_error(["plot", "rewards", *runs, "--labels", "x,x", "--out", str(out)], capsys)
     assert "--labels x,x" in err
+
+
+def test_adapter_frames_carry_the_same_overlay():
+    # Gymnasium's RecordVideo records env.render(): its frames show the step counter too.
+    env = weldcell.parallel_env("paper", render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    for _ in range(3):
+        env.step({a: np.zeros(2) for a in env.agents})
+    later = env.render()
+    corner = (slice(0, 40), slice(0, 80))  # the counter's text, in the black band left of the cell
+    assert first[corner].any() and not np.array_equal(first[corner], later[corner])
+    env.close()

@@ -40,7 +40,9 @@ def time_limit_options(task_options: dict[str, Any], max_cycles: int | None) -> 
 
 def render_fps(control_timestep_s: float) -> int | float:
     """Frames per second of a video with one frame per control step (an int when it is whole)."""
-    fps = 1.0 / control_timestep_s
+    from weldcell.render import real_time_fps  # the one definition, shared with `weldcell render`
+
+    fps = real_time_fps(control_timestep_s)
     return int(round(fps)) if abs(fps - round(fps)) < 1e-9 else fps
 
 
@@ -81,6 +83,7 @@ class CellAdapter:
             raise ActionError("step() before reset() or after the episode ended; call reset() first")
 
     def _record_trails(self, reset: bool = False) -> None:
+        self._steps = 0 if reset else self._steps + 1  # for the frame overlay's step counter
         if self.render_mode is None:
             return
         if reset:
@@ -95,8 +98,14 @@ class CellAdapter:
             from weldcell.render import SceneRenderer
 
             self._renderer = SceneRenderer(self.physics.model.ptr)
+        from weldcell.render import FrameInfo
+
         trails = [np.array(t) for t in self._trails]
-        return self._renderer.render(self.physics.data.ptr, arc_status=self.task.state.arc_status, trails=trails)
+        cfg, state = self.task.config, self.task.state
+        # The same overlay as `weldcell render` (step counter, arcs welded, seam legend), so videos
+        # recorded through the adapters (Gymnasium's RecordVideo) read the same.
+        info = FrameInfo(getattr(self, "_steps", 0), cfg.time_limit_steps, cfg.control_timestep_s, state.arcs_welded, self.task.n_arcs)
+        return self._renderer.render(self.physics.data.ptr, arc_status=state.arc_status, trails=trails, info=info)
 
     def close(self) -> None:
         if self._renderer is not None:
