@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import os
 import shutil
 import signal
 import subprocess
@@ -19,23 +18,13 @@ from agents.checkpoint import load_checkpoint
 from agents.config import FAST
 from agents.trainer import Trainer, check_memory, estimate_memory
 from conftest import TWO_ARCS, TWO_ROBOTS, cell_xml
+from test_agents_trainer import TASK, TIMING
+from test_agents_trainer import TINY as TRAINER_TINY
 from weldcell.errors import CheckpointError, OptionError
 
-TINY = dataclasses.replace(
-    FAST,
-    actor_hidden=(32,),
-    critic_hidden=(32,),
-    batch_size=16,
-    buffer_size=60,  # smaller than 4 episodes of 25 steps: the ring wraps, so rollback must restore rows
-    warmup_episodes=1,
-    eval_every_episodes=2,
-    eval_episodes=2,
-    checkpoint_every_episodes=2,
-    episodes=4,
-    seed=3,
-)
-TASK = {"time_limit_steps": 25, "start_jitter_m": 0.05}
-TIMING = ("wall_s", "steps_per_s")
+# The trainer tests' tiny run, with a buffer smaller than 4 episodes of 25 steps: the ring wraps,
+# so a rollback must restore overwritten rows.
+TINY = dataclasses.replace(TRAINER_TINY, buffer_size=60)
 
 # The same tiny run through the CLI, checkpointing every episode.
 CLI_TINY = [
