@@ -13,7 +13,8 @@ seeds 0-9 under ``ATEN_CPU_CAPABILITY=default|avx2`` and ``MKL_CBWR=COMPATIBLE``
 (which emulate other machines' kernels); ``WELDCELL_LEARNING_SEEDS=0-9`` picks
 the seeds here (default: seed 0). Measured over those 40 runs: the best
 checkpoint welded both arcs in 100 % of the 20 evaluation episodes in every
-run, and so did the final one (docs/learner.md), against the 80 % asked below.
+run, against the 80 % asked below; the final checkpoint in 38 of 40 (65 % in
+the other two: the learner is not yet stable late in a run, docs/learner.md).
 """
 
 from __future__ import annotations
