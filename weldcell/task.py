@@ -231,10 +231,10 @@ class WeldingTask(base.Task):
         prox, reach = self.proximity, self._reach_m + 1e-9
         if self.n_arcs and (prox.d_start <= self.config.capture_radius_m + reach).any():
             return True
-        if prox.d_obstacle.size and (prox.d_obstacle - self.robot_radii[:, None] - self.obstacle_radii <= reach).any():
+        # The contact tests of eq. (5) with the reach as their margin.
+        if rewards.obstacle_contacts(prox.d_obstacle, self.robot_radii, self.obstacle_radii, reach).any():
             return True
-        gaps = prox.d_neighbour - self.robot_radii[:, None] - self.robot_radii[self.observer.others]
-        return bool(gaps.size and (gaps <= 2.0 * reach).any())
+        return bool(rewards.robot_contacts(prox.d_neighbour, self.robot_radii, self.observer.others, 2.0 * reach).any())
 
     def after_step(self, physics: WeldPhysics) -> None:
         cfg, state, g = self.config, self.state, self.geometry

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from weldcell.geometry import pairwise_distances
+
 UNWELDED, IN_PROGRESS, WELDED = 0, 1, 2
 """Arc status codes (``WeldState.arc_status``)."""
 
@@ -57,8 +59,7 @@ class ArcGeometry:
 
     def start_distances(self, positions: np.ndarray) -> np.ndarray:
         """(n, m) distance from each position to each arc's start."""
-        delta = self.starts[None, :, :] - positions[:, None, :]
-        return np.hypot(delta[..., 0], delta[..., 1])
+        return pairwise_distances(positions, self.starts)
 
     def swept_start_distances(self, path: np.ndarray) -> np.ndarray:
         """(n, m) closest approach of each robot's path to each arc's start.
