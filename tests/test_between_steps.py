@@ -21,7 +21,7 @@ from conftest import cell_xml
 import weldcell
 from weldcell.evaluation import run_episode
 from weldcell.generator import random_scene
-from weldcell.physics import WeldPhysics, _model_arrays
+from weldcell.physics import _model_arrays, adopt_arrays
 from weldcell.scene import load_scene
 from weldcell.welding import FREE, ArcGeometry
 
@@ -87,8 +87,8 @@ def _closest_approach(env, pushes: int, other) -> float:
     closest = np.inf
     for _ in range(pushes):
         env.step(np.array([1.0, 0.0, 0.0, 0.0]))
-        path = env.physics.substep_positions
-        for q in env.physics.robot_positions()[None] if path is None else path:
+        # Every substep MuJoCo took (the end state too, as the last one).
+        for q in env.task.cells.physics.substep_positions()[0]:
             closest = min(closest, float(np.hypot(*(q[0] - (q[1] if other is None else other)))))
     return closest
 
@@ -169,27 +169,29 @@ def test_swept_start_distances_by_hand():
     np.testing.assert_allclose(d[1], [np.hypot(0.5, 0.5), np.hypot(0.5, 0.5)])
 
 
-def test_the_recording_path_gives_the_same_states_as_the_fast_path():
-    scene = load_scene("paper")
-    fast, slow = WeldPhysics.from_scene(scene), WeldPhysics.from_scene(scene)
+def test_the_substep_path_ends_where_the_step_ends():
+    env = weldcell.load("paper")
+    env.reset()
     rng = np.random.default_rng(0)
+    cells = env.task.cells
     for _ in range(40):
-        u = rng.uniform(-1, 1, 6)
-        for physics, record in ((fast, False), (slow, True)):
-            physics.set_robot_forces(u)
-            physics.record_substeps = record
-            physics.step(10)
-        assert np.array_equal(fast.data.qpos, slow.data.qpos) and np.array_equal(fast.data.qvel, slow.data.qvel)
-    assert slow.substep_positions.shape == (11, 3, 2)
-    np.testing.assert_array_equal(slow.substep_positions[-1], slow.robot_positions())
+        before = env.physics.robot_positions()
+        env.step(rng.uniform(-1, 1, 6))
+        path = cells.physics.substep_positions()[0]
+        assert path.shape == (10, 3, 2)
+        free = env.task.state.robot_arc == FREE
+        # Free robots end where MuJoCo's last substep left them (welders are snapped onto their seam).
+        np.testing.assert_array_equal(path[-1][free], env.physics.robot_positions()[free])
+        # One substep moves a robot at most vmax * dt per axis.
+        steps = np.diff(np.concatenate([before[None], path]), axis=0)
+        assert np.abs(steps[:, free]).max() <= 0.01 + 1e-12
 
 
 def test_an_adopted_layout_equals_a_fresh_compile_field_by_field():
-    physics = WeldPhysics.from_scene(random_scene(3, 4, 2, seed=1))
+    model = random_scene(3, 4, 2, seed=1).compile()
     other = random_scene(3, 4, 2, seed=2)
-    physics.adopt_layout(other)
+    adopt_arrays(model, other)
     fresh = other.compile()
-    model = physics.model.ptr
     differing = [name for name in _model_arrays(fresh) if not np.array_equal(getattr(model, name), getattr(fresh, name))]
     assert differing == []
     assert "bvh_aabb" in _model_arrays(fresh) and "geom_aabb" in _model_arrays(fresh)

@@ -5,6 +5,7 @@ Entry points (a contract, SPEC §4):
 - :func:`weldcell.load` -> a dm_control ``control.Environment`` (dm_env API);
 - :func:`weldcell.parallel_env` -> a PettingZoo ``ParallelEnv``;
 - ``gymnasium.make("weldcell/WeldCell-v0", ...)`` -> a Gymnasium env (joint action);
+- :func:`weldcell.vector_env` -> B cells stepped together, a Gymnasium ``VectorEnv`` of arrays;
 - ``weldcell.weldcell_v0`` -> PettingZoo's versioned-module convention (``env()``, ``parallel_env()``, ``raw_env``).
 """
 
@@ -14,8 +15,9 @@ from weldcell.errors import WeldcellError
 from weldcell.rewards import WEIGHT_PRESETS
 from weldcell.scene import Scene, load_scene
 from weldcell.task import TaskConfig, WeldingTask, load
+from weldcell.vector import WeldVectorEnv, vector_env
 
-__all__ = ["load", "parallel_env", "weldcell_v0", "load_scene", "Scene", "TaskConfig", "WeldingTask", "WEIGHT_PRESETS", "WeldcellError"]
+__all__ = ["load", "parallel_env", "vector_env", "WeldVectorEnv", "weldcell_v0", "load_scene", "Scene", "TaskConfig", "WeldingTask", "WEIGHT_PRESETS", "WeldcellError"]
 
 
 def parallel_env(scene="paper", render_mode: str | None = None, **task_options):

@@ -16,6 +16,9 @@ slices by name)::
 
 A neighbour is visible when its centre is within the sensing radius; an
 obstacle when its surface is (centre distance - radius <= sensing radius).
+
+Everything here works on a batch of B cells at once (leading axis B; one
+cell is B = 1), with each cell's own layout.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from weldcell.rewards import other_robots
-from weldcell.welding import FREE, IN_PROGRESS, WELDED, ArcGeometry, WeldState
+from weldcell.welding import FREE, IN_PROGRESS, WELDED, WeldState
 
 SELF_SIZE, ARC_SIZE, NEIGHBOUR_SIZE, OBSTACLE_SIZE = 6, 7, 6, 4
 
@@ -48,93 +51,102 @@ def observation_layout(n_robots: int, n_arcs: int, n_obstacles: int) -> dict[str
 
 
 class Proximity:
-    """Relative positions (and neighbours' relative velocities) and distances at one instant.
+    """Relative positions (and neighbours' relative velocities) and distances at one instant, for B cells.
 
     Computed once per step: the observation (slots and masks) and the rewards
     (eqs. 4 and 5) both read it. Arc starts and ends (interleaved) and obstacle
     centres are one stacked target array, the other robots another, so this
-    is a handful of numpy calls whatever the scene size. Valid until the next
-    step (the observer reads it straight away).
+    is a handful of numpy calls whatever the scene size or the batch.
     """
 
     __slots__ = ("rel_fixed", "rel_neighbour", "d_start", "d_obstacle", "d_neighbour", "state")
 
     def __init__(self, positions: np.ndarray, velocities: np.ndarray, fixed_targets: np.ndarray, others: np.ndarray, m: int) -> None:
-        self.state = state = np.concatenate((positions, velocities), axis=1)
-        """(n, 4) x, y, vx, vy of every robot."""
-        self.rel_fixed = rel = fixed_targets - positions[:, None, :]
-        """(n, 2m + k, 2): arc 0 start, arc 0 end, arc 1 start, ..., then obstacle centres, relative to each robot."""
-        self.rel_neighbour = state[others] - state[:, None, :]
-        """(n, n-1, 4) relative position and velocity of every other robot, in neighbour-slot order."""
+        self.state = state = np.concatenate((positions, velocities), axis=-1)
+        """(B, n, 4) x, y, vx, vy of every robot."""
+        self.rel_fixed = rel = fixed_targets[:, None, :, :] - positions[:, :, None, :]
+        """(B, n, 2m + k, 2): arc 0 start, arc 0 end, arc 1 start, ..., then obstacle centres, relative to each robot."""
+        self.rel_neighbour = state[:, others] - state[:, :, None, :]
+        """(B, n, n-1, 4) relative position and velocity of every other robot, in neighbour-slot order."""
         dist = np.hypot(rel[..., 0], rel[..., 1])
-        self.d_start = dist[:, 0 : 2 * m : 2]
-        """(n, m) distance d(i, j, t) of eq. (4)."""
-        self.d_obstacle = dist[:, 2 * m :]
-        """(n, k) ||p_i - p_Ok|| of eq. (5)."""
+        self.d_start = dist[..., 0 : 2 * m : 2]
+        """(B, n, m) distance d(i, j, t) of eq. (4)."""
+        self.d_obstacle = dist[..., 2 * m :]
+        """(B, n, k) ||p_i - p_Ok|| of eq. (5)."""
         self.d_neighbour = np.hypot(self.rel_neighbour[..., 0], self.rel_neighbour[..., 1])
-        """(n, n-1) distance to every other robot."""
+        """(B, n, n-1) distance to every other robot."""
 
 
 class LocalObserver:
-    """Builds the (n, obs_dim) observation matrix; index arrays and buffers are made once."""
+    """Builds the (B, n, obs_dim) observations; index arrays and buffers are made once.
+
+    The layout arrays (``arc_starts`` (B, m, 2), ``arc_ends``, ``robot_radii``
+    (B, n), ``obstacle_centers`` (B, k, 2), ``obstacle_radii`` (B, k)) are the
+    caller's; call :meth:`set_layout` after changing them (a cell's new layout).
+    """
 
     def __init__(
         self,
-        geometry: ArcGeometry,
+        arc_starts: np.ndarray,
+        arc_ends: np.ndarray,
         robot_radii: np.ndarray,
         obstacle_centers: np.ndarray,
         obstacle_radii: np.ndarray,
         sensing_radius_m: float,
     ) -> None:
-        self.geometry = geometry
-        self.robot_radii = np.asarray(robot_radii, float)
-        self.obstacle_centers = np.asarray(obstacle_centers, float).reshape(-1, 2)
-        self.obstacle_radii = np.asarray(obstacle_radii, float)
         self.sensing_radius_m = float(sensing_radius_m)
-        n = len(self.robot_radii)
-        self.n, self.m, self.k = n, len(geometry.starts), len(self.obstacle_radii)
-        m, k = self.m, self.k
+        self.B, self.n = robot_radii.shape
+        self.m, self.k = arc_starts.shape[1], obstacle_radii.shape[1]
+        B, n, m, k = self.B, self.n, self.m, self.k
         self.others = other_robots(n)
         """others[i] = indices of every robot but i, in index order (the neighbour slots)."""
         self.size = observation_size(n, m, k)
         self.layout = observation_layout(n, m, k)
-        arc_points = np.stack([geometry.starts, geometry.ends], axis=1).reshape(2 * m, 2)
-        self._fixed_targets = np.concatenate([arc_points, self.obstacle_centers])
         self._robot_index = np.arange(n)[:, None]
+        self._cell_index = np.arange(B)[:, None]
         # One float32 buffer, written in place through views shaped like the slots.
-        self._obs = np.zeros((n, self.size), np.float32)
+        self._obs = np.zeros((B, n, self.size), np.float32)
         L = self.layout
-        self._self = self._obs[:, L["self"]]
-        self._arcs = self._obs[:, L["arcs"]].reshape(n, m, ARC_SIZE)
-        self._neighbours = self._obs[:, L["neighbours"]].reshape(n, n - 1, NEIGHBOUR_SIZE)
-        self._obstacles = self._obs[:, L["obstacles"]].reshape(n, k, OBSTACLE_SIZE)
+        self._self = self._obs[..., L["self"]]
+        self._arcs = self._obs[..., L["arcs"]].reshape(B, n, m, ARC_SIZE)
+        self._neighbours = self._obs[..., L["neighbours"]].reshape(B, n, n - 1, NEIGHBOUR_SIZE)
+        self._obstacles = self._obs[..., L["obstacles"]].reshape(B, n, k, OBSTACLE_SIZE)
         # Slot templates: the constant entries (visible = 1, radius) are written once; the mask multiplies.
-        self._neighbour_slots = np.zeros((n, n - 1, NEIGHBOUR_SIZE))
+        self._neighbour_slots = np.zeros((B, n, n - 1, NEIGHBOUR_SIZE))
         self._neighbour_slots[..., 0] = 1.0
-        self._neighbour_slots[..., 5] = self.robot_radii[self.others]
-        self._obstacle_slots = np.zeros((n, k, OBSTACLE_SIZE))
+        self._obstacle_slots = np.zeros((B, n, k, OBSTACLE_SIZE))
         self._obstacle_slots[..., 0] = 1.0
-        self._obstacle_slots[..., 3] = self.obstacle_radii
-        self._obstacle_reach = self.sensing_radius_m + self.obstacle_radii
+        self._fixed_targets = np.zeros((B, 2 * m + k, 2))
+        self.set_layout(arc_starts, arc_ends, robot_radii, obstacle_centers, obstacle_radii)
+
+    def set_layout(self, arc_starts, arc_ends, robot_radii, obstacle_centers, obstacle_radii) -> None:
+        """Read every cell's layout (at start, and when a cell draws a new random layout)."""
+        B, m = self.B, self.m
+        self._fixed_targets[:, : 2 * m] = np.stack([arc_starts, arc_ends], axis=2).reshape(B, 2 * m, 2)
+        self._fixed_targets[:, 2 * m :] = obstacle_centers
+        self._neighbour_slots[..., 5] = robot_radii[:, self.others]
+        self._obstacle_slots[..., 3] = obstacle_radii[:, None, :]
+        self._obstacle_reach = self.sensing_radius_m + obstacle_radii[:, None, :]
 
     def proximity(self, positions: np.ndarray, velocities: np.ndarray) -> Proximity:
+        """For (B, n, 2) positions and velocities."""
         return Proximity(positions, velocities, self._fixed_targets, self.others, self.m)
 
     def __call__(self, state: WeldState, prox: Proximity) -> np.ndarray:
-        """The (n, obs_dim) float32 observations for weld ``state`` and robot ``prox``imity."""
-        n, m = self.n, self.m
+        """The (B, n, obs_dim) float32 observations for weld ``state`` (B cells) and robot ``prox``imity."""
+        B, n, m = self.B, self.n, self.m
         welding = state.robot_arc != FREE
         me = self._self
-        me[:, 0:4] = prox.state
-        me[:, 4] = welding
-        me[:, 5] = np.where(welding, state.arc_progress[state.robot_arc], 0.0)
+        me[..., 0:4] = prox.state
+        me[..., 4] = welding
+        me[..., 5] = np.where(welding, state.arc_progress[self._cell_index, state.robot_arc], 0.0)
 
         # Arcs: endpoints relative to each robot, and status as three flags.
         arcs = self._arcs
-        arcs[..., 0:4] = prox.rel_fixed[:, : 2 * m].reshape(n, m, 4)
-        arcs[..., 4] = state.arc_status == WELDED
-        in_progress = state.arc_status == IN_PROGRESS
-        mine = in_progress & (state.arc_robot == self._robot_index)
+        arcs[..., 0:4] = prox.rel_fixed[:, :, : 2 * m].reshape(B, n, m, 4)
+        arcs[..., 4] = (state.arc_status == WELDED)[:, None, :]
+        in_progress = (state.arc_status == IN_PROGRESS)[:, None, :]
+        mine = in_progress & (state.arc_robot[:, None, :] == self._robot_index)
         arcs[..., 5] = in_progress ^ mine
         arcs[..., 6] = mine
 
@@ -146,7 +158,7 @@ class LocalObserver:
 
         # Obstacles in fixed slots, masked when their surface is beyond the sensing radius.
         if self.k:
-            self._obstacle_slots[..., 1:3] = prox.rel_fixed[:, 2 * m :]
+            self._obstacle_slots[..., 1:3] = prox.rel_fixed[:, :, 2 * m :]
             visible = prox.d_obstacle <= self._obstacle_reach
             np.multiply(self._obstacle_slots, visible[..., None], out=self._obstacles, casting="unsafe")
         return self._obs.copy()

@@ -1,137 +1,297 @@
-"""The Physics subclass: named robot quantities and eq. (1)'s velocity saturation.
+"""MuJoCo physics of B welding cells, stepped together, with eq. (1)'s velocity saturation.
 
 Eq. (1) is a double integrator, p' = v, v' = u with u, v in [-1, 1] per axis.
 MuJoCo gives p' = v, m v' = u (mass 1 kg, force motors with ctrlrange -1..1)
-but has no velocity limit, so :meth:`WeldPhysics.step` enforces it:
+but has no velocity limit. The limit is built into the compiled model
+(:func:`saturate`), so every MuJoCo substep is exactly
 
-every physics substep is v' = clip(v + u dt), p' = p + v' dt (semi-implicit
-Euler with the limit), done by choosing the force MuJoCo applies:
+    v' = clip(v + u dt, -vmax, vmax),  p' = p + v' dt   (semi-implicit Euler)
 
-- an axis at its limit whose force pushes further out gets no force;
-- the substep in which an axis reaches its limit gets the force that lands
-  it exactly on the limit;
-- runs of substeps in between go to ``mj_step(nstep=...)`` in one call.
+with nothing computed in Python between substeps: each robot motor gets an
+affine bias +v/dt and a force range of +-vmax/dt, and each robot joint a
+damping of 1/dt (explicit: Euler's implicit damping is switched off), so the
+force MuJoCo applies to a 1 kg robot is clip(u + v/dt, +-vmax/dt) - v/dt.
+``tests/test_physics.py`` checks this against a substep-by-substep loop that
+clips by hand. Contacts are MuJoCo's default (inelastic); a speed a push adds
+past the limit is taken back by the next substep's saturation.
 
-``tests/test_physics.py`` checks this against a substep-by-substep loop. It
-costs one to a few C calls per control step instead of ``nstep`` Python
-iterations. Contacts are MuJoCo's default (inelastic); a speed that a push
-from another robot adds past the limit is clipped at the end of the step.
+:class:`CellPhysics` holds one ``MjModel`` per cell (cells differ in layout,
+and in which robots weld) and steps them all with one call of
+``mujoco.rollout`` over a persistent thread pool, which releases the GIL and
+uses every core. The batch state is an array, ``state`` (B, nstate)
+(``mjSTATE_FULLPHYSICS``), and every substep's state comes back
+(``trajectory``), so what happens *between* control steps (swept capture,
+contacts at any substep; :mod:`weldcell.cells`) is read from it. The
+constraint solver starts each control step from a zero warm start, so a
+cell's result never depends on which thread or batch stepped it.
 
-What happens *between* control steps counts (eq. 5, capture): when the task
-sets :attr:`WeldPhysics.record_substeps` (a contact or a capture is possible
-this step), the same substeps run one call each, and the physics records every
-robot's position after each substep (:attr:`substep_positions`) and which
-robots MuJoCo found touching an obstacle or another robot at any substep
-(:attr:`substep_obstacle_contact`, :attr:`substep_robot_contact`). Both paths
-give bit-identical states.
-
-A welding robot is as solid as anything else in the cell: :meth:`set_welding`
+A welding robot is as solid as anything else in the cell: :meth:`CellPhysics.set_welding`
 gives it :data:`WELDER_MASS_KG`, so a robot pushing into it stops at contact
 instead of shoving it off its seam (the task puts the welder back on the seam
-exactly after each step; a 1 N push moves 1000 kg by < 1e-5 m per step).
+exactly after each step; a 1 N push moves 1000 kg by < 1e-5 m per step). Its
+motor gets no force (u = 0) and its saturation force is then 0 at weld speed.
+
+:class:`WeldPhysics` is dm_control's ``Physics`` for one cell (the dm_env, the
+renderer): a view whose ``step`` runs the same :class:`CellPhysics` with B = 1.
 """
 
 from __future__ import annotations
 
-import math
+import copy
+import os
 
 import mujoco
 import numpy as np
 from dm_control import mujoco as dm_mujoco
 from dm_control.mujoco import wrapper
+from mujoco import rollout
 
 from weldcell.scene import Scene
 
 WELDER_MASS_KG = 1e3
 """Mass of a robot while it welds (a free robot is 1 kg, eq. 1): heavy enough that pushes barely move it."""
 
+STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+"""What ``mujoco.rollout`` reads and writes per cell: time, qpos, qvel, act (and plugin state)."""
 
-class WeldPhysics(dm_mujoco.Physics):
-    """dm_control Physics with robot positions and velocities by name, and saturation."""
 
-    velocity_limit_mps: float = 1.0
-    """Per-axis speed limit of eq. (1)."""
+class RobotIndex:
+    """Where each robot's (x, y) lives in a compiled model: joints, dofs, motors, body (robot order = scene order)."""
 
-    @classmethod
-    def from_scene(cls, scene: Scene, velocity_limit_mps: float = 1.0) -> WeldPhysics:
-        physics = cls.from_model(wrapper.MjModel(scene.compile()))
-        physics.bind_scene(scene, velocity_limit_mps)
-        return physics
-
-    def bind_scene(self, scene: Scene, velocity_limit_mps: float = 1.0) -> None:
-        """Cache the index arrays the hot path needs (robot order = scene order)."""
-        m = self.model.ptr
-        self.scene = scene
-        self.velocity_limit_mps = float(velocity_limit_mps)
+    def __init__(self, model: mujoco.MjModel, scene: Scene) -> None:
         qadr, dadr, act = [], [], []
         for robot in scene.robots:
-            body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.name)
-            joints = [j for j in range(m.njnt) if m.jnt_bodyid[j] == body]
-            joints.sort(key=lambda j: int(np.argmax(np.abs(m.jnt_axis[j]))))  # x first, then y
+            body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, robot.name)
+            joints = [j for j in range(model.njnt) if model.jnt_bodyid[j] == body]
+            joints.sort(key=lambda j: int(np.argmax(np.abs(model.jnt_axis[j]))))  # x first, then y
             for j in joints:
-                qadr.append(m.jnt_qposadr[j])
-                dadr.append(m.jnt_dofadr[j])
-                act.append(int(np.flatnonzero((m.actuator_trnid[:, 0] == j) & (m.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT))[0]))
-        self._qadr = np.array(qadr, np.int64)
-        self._dadr = np.array(dadr, np.int64)
-        self._act = np.array(act, np.int64)
-        # Slide joints are zero at the body's position in the file.
-        self._origin = np.array([r.start for r in scene.robots], float).reshape(-1)
-        # Per-robot (x, y) rows of the same, for setting a subset of robots.
-        self._qadr2, self._dadr2, self._origin2 = self._qadr.reshape(-1, 2), self._dadr.reshape(-1, 2), self._origin.reshape(-1, 2)
-        self._u = np.zeros(len(act))
-        self._bodies = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, r.name) for r in scene.robots], np.int64)
-        self._free_mass = m.body_mass[self._bodies].copy()
-        self._free_invweight = m.body_invweight0[self._bodies, 0].copy()
-        self._free_dof_invweight = m.dof_invweight0[self._dadr2].copy()
-        self._free_dof_m0 = m.dof_M0[self._dadr2].copy()
-        self._welding = np.zeros(len(self._bodies), bool)
-        # The robots' qpos entries as a slice when they are contiguous (they are in scenes that hold only
-        # robots' joints): a slice copy per substep is several times cheaper than fancy indexing.
-        contiguous = len(qadr) and np.array_equal(self._qadr, np.arange(qadr[0], qadr[0] + len(qadr)))
-        self._qsel = slice(int(qadr[0]), int(qadr[0]) + len(qadr)) if contiguous else self._qadr
-        # Contact attribution: which robot a geom belongs to (-1: none), and which geoms are obstacles.
-        self._geom_robot = np.full(m.ngeom, -1, np.int64)
-        for i, body in enumerate(self._bodies):
-            self._geom_robot[m.geom_bodyid == body] = i
-        self._geom_obstacle = np.zeros(m.ngeom, bool)
-        for o in scene.obstacles:
-            self._geom_obstacle[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, o.name)] = True
-        n = len(scene.robots)
-        self.record_substeps = False
-        """Set by the task before :meth:`step` when a contact or capture may happen within the step."""
-        self.substep_positions: np.ndarray | None = None
-        """(nstep + 1, n, 2) robot centres at the start and after each substep of the last recorded step, else None."""
-        self.substep_obstacle_contact = np.zeros(n, bool)
-        """(n,) robot touched an obstacle at some substep of the last step (MuJoCo contacts, recorded steps)."""
-        self.substep_robot_contact = np.zeros(n, bool)
-        """(n,) robot touched another robot at some substep of the last step (MuJoCo contacts, recorded steps)."""
-        self._raw_model = m
-        self._raw_data = self.data.ptr
-        self._qpos = self._raw_data.qpos
-        self._qvel = self._raw_data.qvel
+                qadr.append(model.jnt_qposadr[j])
+                dadr.append(model.jnt_dofadr[j])
+                act.append(int(np.flatnonzero((model.actuator_trnid[:, 0] == j) & (model.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT))[0]))
+        self.qadr = np.array(qadr, np.int64)
+        """(2n,) qpos address of x0, y0, x1, ..."""
+        self.dadr = np.array(dadr, np.int64)
+        """(2n,) dof address of the same."""
+        self.act = np.array(act, np.int64)
+        """(2n,) actuator of the same."""
+        self.bodies = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, r.name) for r in scene.robots], np.int64)
+        """(n,) body id of each robot."""
 
-    def adopt_layout(self, scene: Scene) -> None:
-        """Move everything to another layout with the same structure (same n, m, k, same element order).
 
-        Used for per-episode random layouts: positions and sizes are copied into
-        this model in place, so the compiled model, the data and any renderer
-        stay valid.
-        """
-        other = scene.compile()
+def origins(scene: Scene) -> np.ndarray:
+    """(2n,) slide joints are zero at the body's position in the file: x0, y0, x1, ..."""
+    return np.array([r.start for r in scene.robots], float).reshape(-1)
+
+
+def saturate(model: mujoco.MjModel, index: RobotIndex, velocity_limit_mps: float) -> None:
+    """Build eq. (1)'s per-axis velocity limit into ``model`` (see the module docstring)."""
+    inv_dt = 1.0 / model.opt.timestep
+    act = index.act
+    model.actuator_biastype[act] = mujoco.mjtBias.mjBIAS_AFFINE
+    model.actuator_biasprm[act, :3] = [0.0, 0.0, inv_dt]
+    model.actuator_forcelimited[act] = 1
+    model.actuator_forcerange[act] = [-velocity_limit_mps * inv_dt, velocity_limit_mps * inv_dt]
+    model.dof_damping[index.dadr] = inv_dt
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_EULERDAMP
+    model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+
+
+def default_threads(num_cells: int) -> int:
+    """Rollout threads: every core this process may use, none (the calling thread) for one cell."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return 0 if num_cells == 1 else min(cores, num_cells)
+
+
+class CellPhysics:
+    """B cells' MuJoCo physics as arrays, stepped by one ``mujoco.rollout`` call per control step."""
+
+    def __init__(
+        self, models: list[mujoco.MjModel], scenes: list[Scene], substeps: int,
+        velocity_limit_mps: float = 1.0, threads: int | None = None,
+    ) -> None:
+        self.models = models
+        """One model per cell (its own layout and welder masses), all of the same structure."""
+        self.num_cells = B = len(models)
+        self.substeps = K = int(substeps)
+        self.velocity_limit_mps = float(velocity_limit_mps)
+        m0 = models[0]
+        self.index = index = RobotIndex(m0, scenes[0])
+        for model in models:
+            saturate(model, index, self.velocity_limit_mps)
+        self.n_robots = n = len(index.bodies)
+        self.nstate = mujoco.mj_stateSize(m0, STATE)
+        qpos0 = mujoco.mj_stateSize(m0, mujoco.mjtState.mjSTATE_TIME)
+        qvel0 = qpos0 + m0.nq
+        self._qpos = qpos0 + index.qadr  # (2n,) columns of the state holding the robots' qpos
+        self._qvel = qvel0 + index.dadr
+        self._qpos2, self._qvel2 = self._qpos.reshape(n, 2), self._qvel.reshape(n, 2)
+        self.origin = np.stack([origins(s) for s in scenes])
+        """(B, 2n) each cell's slide-joint origins."""
+        scratch = mujoco.MjData(m0)
+        self._initial = np.empty(self.nstate)
+        mujoco.mj_getState(m0, scratch, self._initial, STATE)  # time 0, qpos0, at rest
+        self.state = np.tile(self._initial, (B, 1))
+        """(B, nstate) each cell's state at the end of the last step (the truth)."""
+        self.trajectory = np.empty((B, K, self.nstate))
+        """(B, K, nstate) each cell's state after each substep of the last step."""
+        self._control = np.zeros((B, K, m0.nu))
+        self._sensordata = np.empty((B, K, m0.nsensordata))
+        self._warmstart = np.zeros((B, m0.nv))
+        self._free_mass = m0.body_mass[index.bodies].copy()
+        self._free_invweight = m0.body_invweight0[index.bodies, 0].copy()
+        self._free_dof_invweight = m0.dof_invweight0[index.dadr.reshape(n, 2)].copy()
+        self._free_dof_m0 = m0.dof_M0[index.dadr.reshape(n, 2)].copy()
+        self._welding = np.zeros((B, n), bool)
+        self.threads = default_threads(B) if threads is None else int(threads)
+        self._pool = rollout.Rollout(nthread=self.threads)
+        self._datas = [mujoco.MjData(m0) for _ in range(max(1, self.threads))]
+        self._chunk = max(1, B // max(1, self.threads))
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    # --- layouts -------------------------------------------------------------
+
+    def adopt_layout(self, cell: int, scene: Scene) -> None:
+        """Move cell ``cell`` to another layout with the same structure (same n, m, k, same element order)."""
+        adopt_arrays(self.models[cell], scene)
+        saturate(self.models[cell], self.index, self.velocity_limit_mps)
+        self.origin[cell] = origins(scene)
+        self._welding[cell] = False
+
+    # --- named quantities ------------------------------------------------------
+
+    def robot_positions(self) -> np.ndarray:
+        """(B, n, 2) robot centres in metres (a new array)."""
+        return (self.state[:, self._qpos] + self.origin).reshape(self.num_cells, -1, 2)
+
+    def robot_velocities(self) -> np.ndarray:
+        """(B, n, 2) robot velocities in m/s (a new array)."""
+        return self.state[:, self._qvel].reshape(self.num_cells, -1, 2)
+
+    def substep_positions(self) -> np.ndarray:
+        """(B, K, n, 2) robot centres after each substep of the last step."""
+        return (self.trajectory[:, :, self._qpos] + self.origin[:, None, :]).reshape(self.num_cells, self.substeps, -1, 2)
+
+    def set_robot_state(self, cells: np.ndarray, robots: np.ndarray, positions: np.ndarray, velocities: np.ndarray) -> None:
+        """Place robots ``robots`` of cells ``cells`` (paired index arrays) at positions (k, 2), velocities (k, 2)."""
+        self.state[cells[:, None], self._qpos2[robots]] = positions - self.origin.reshape(self.num_cells, -1, 2)[cells, robots]
+        self.state[cells[:, None], self._qvel2[robots]] = velocities
+
+    def restart(self, cells: np.ndarray, positions: np.ndarray) -> None:
+        """Cells ``cells`` (index array) at rest at time 0 with robots at ``positions`` (len(cells), n, 2)."""
+        self.state[cells] = self._initial
+        self.state[cells[:, None], self._qpos] = positions.reshape(len(cells), -1) - self.origin[cells]
+        self.set_welding(np.zeros_like(self._welding), cells)
+
+    def set_forces(self, forces: np.ndarray) -> None:
+        """(B, n, 2) motor forces, already within [-1, 1], held through the next step."""
+        self._control[:, :, self.index.act] = forces.reshape(self.num_cells, 1, -1)
+
+    def set_welding(self, welding: np.ndarray, cells: np.ndarray | None = None) -> None:
+        """Give welding robots (``welding`` (B, n) bool) :data:`WELDER_MASS_KG`, the others their own mass."""
+        if np.array_equal(welding, self._welding):
+            return  # the common case: nobody started or finished welding
+        changed = np.flatnonzero((welding != self._welding).any(axis=1))
+        if cells is not None:
+            changed = np.intersect1d(changed, cells)
+        index = self.index
+        dofs = index.dadr.reshape(-1, 2)
+        for b in changed.tolist():  # only cells where someone started or finished welding
+            model, w = self.models[b], welding[b]
+            scale = np.where(w, self._free_mass / WELDER_MASS_KG, 1.0)
+            model.body_mass[index.bodies] = np.where(w, WELDER_MASS_KG, self._free_mass)
+            # What mj_setConst would derive from the mass, set directly (it costs a forward pass): the
+            # joint-space mass the dynamics use (dof_M0), and the inverse weights, which set how soft a
+            # contact is (a heavy body with a light body's softness lets a pusher sink in twice as deep).
+            model.dof_M0[dofs] = self._free_dof_m0 / scale[:, None]
+            model.body_invweight0[index.bodies, 0] = self._free_invweight * scale
+            model.dof_invweight0[dofs] = self._free_dof_invweight * scale[:, None]
+            self._welding[b] = w
+
+    # --- stepping ----------------------------------------------------------------
+
+    def step(self) -> None:
+        """One control step (K substeps) of every cell: one rollout call, all cores."""
+        self._pool.rollout(
+            self.models, self._datas, self.state, self._control, skip_checks=True, nstep=self.substeps,
+            initial_warmstart=self._warmstart, state=self.trajectory, sensordata=self._sensordata, chunk_size=self._chunk,
+        )
+        self.state[:] = self.trajectory[:, -1]
+
+
+def adopt_arrays(model: mujoco.MjModel, scene: Scene) -> None:
+    """Copy every array of ``scene``'s compiled model into ``model`` in place (same structure required).
+
+    Used for per-episode random layouts: the compiled model, its data and any
+    renderer stay valid.
+    """
+    other = scene.compile()
+    fields = _model_arrays(model)
+    mismatched = [name for name in fields if getattr(other, name).shape != getattr(model, name).shape]
+    if mismatched:
+        raise ValueError(
+            f"{scene.label}: layout has a different structure than the model ({', '.join(mismatched[:5])}); "
+            "cannot adopt it in place"
+        )
+    # Every array of the compiled model (positions, sizes, bounding boxes and BVH, masses, ...), so the
+    # adopted model equals a fresh compile field by field (tests/test_physics.py checks that).
+    for name in fields:
+        getattr(model, name)[...] = getattr(other, name)
+
+
+def cell_models(model: mujoco.MjModel, count: int) -> list[mujoco.MjModel]:
+    """``model`` and ``count - 1`` independent copies of it."""
+    return [model] + [copy.copy(model) for _ in range(count - 1)]
+
+
+class WeldPhysics(dm_mujoco.Physics):
+    """dm_control Physics of one cell: robot positions and velocities by name; ``step`` runs :class:`CellPhysics`.
+
+    The MjData is what dm_control, the renderer and pickling see; the task
+    keeps it and the :class:`CellPhysics` state in step (:meth:`push`, :meth:`pull`).
+    """
+
+    cells: CellPhysics | None = None
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> WeldPhysics:
+        physics = cls.from_model(wrapper.MjModel(scene.compile()))
+        physics.bind_scene(scene)
+        return physics
+
+    def bind_scene(self, scene: Scene) -> None:
+        """Cache the index arrays of the robots (robot order = scene order)."""
         m = self.model.ptr
-        fields = _model_arrays(m)
-        mismatched = [name for name in fields if getattr(other, name).shape != getattr(m, name).shape]
-        if mismatched:
-            raise ValueError(
-                f"{scene.label}: layout has a different structure than the model ({', '.join(mismatched[:5])}); "
-                "cannot adopt it in place"
-            )
-        # Every array of the compiled model (positions, sizes, bounding boxes and BVH, masses, ...), so the
-        # adopted model equals a fresh compile field by field (tests/test_physics.py checks that).
-        for name in fields:
-            getattr(m, name)[...] = getattr(other, name)
-        self.bind_scene(scene, self.velocity_limit_mps)
+        self.scene = scene
+        index = RobotIndex(m, scene)
+        self._qadr, self._dadr = index.qadr, index.dadr
+        self._origin = origins(scene)
+        self._qadr2, self._dadr2, self._origin2 = self._qadr.reshape(-1, 2), self._dadr.reshape(-1, 2), self._origin.reshape(-1, 2)
+        self._qpos = self.data.ptr.qpos
+        self._qvel = self.data.ptr.qvel
+
+    def attach(self, cells: CellPhysics) -> None:
+        """Step through ``cells`` (B = 1, whose model is this physics' model)."""
+        self.cells = cells
+
+    def push(self) -> None:
+        """MjData -> the cell state (what a user wrote into the data between steps counts)."""
+        mujoco.mj_getState(self.model.ptr, self.data.ptr, self.cells.state[0], STATE)
+
+    def pull(self) -> None:
+        """The cell state -> MjData, with positions of bodies and contacts for rendering."""
+        m, d = self.model.ptr, self.data.ptr
+        mujoco.mj_setState(m, d, self.cells.state[0], STATE)
+        mujoco.mj_kinematics(m, d)
 
     # --- named quantities --------------------------------------------------
 
@@ -160,98 +320,14 @@ class WeldPhysics(dm_mujoco.Physics):
         else:
             self._qvel[self._dadr2[robots]] = velocities
 
-    def set_robot_forces(self, forces: np.ndarray) -> None:
-        """Desired forces (n, 2) or (2n,), already within [-1, 1]; applied by :meth:`step`."""
-        self._u[:] = np.asarray(forces, float).reshape(-1)
-
-    def set_welding(self, welding: np.ndarray) -> None:
-        """Give welding robots (``welding`` (n,) bool) :data:`WELDER_MASS_KG`, the others their own mass."""
-        if np.array_equal(welding, self._welding):
-            return  # the common case: nobody started or finished welding
-        self._welding = welding.copy()
-        m = self._raw_model
-        scale = np.where(welding, self._free_mass / WELDER_MASS_KG, 1.0)
-        m.body_mass[self._bodies] = np.where(welding, WELDER_MASS_KG, self._free_mass)
-        # What mj_setConst would derive from the mass, set directly (it costs a forward pass): the
-        # joint-space mass the dynamics use (dof_M0), and the inverse weights.
-        m.dof_M0[self._dadr2] = self._free_dof_m0 / scale[:, None]
-        # The inverse weights compiled for the free mass set how soft a contact is; a heavy body with a
-        # light body's softness lets a pusher sink in twice as deep as into an obstacle.
-        m.body_invweight0[self._bodies, 0] = self._free_invweight * scale
-        m.dof_invweight0[self._dadr2] = self._free_dof_invweight * scale[:, None]
-
-    def set_control(self, control) -> None:  # dm_control's name for the same thing
-        self.set_robot_forces(control)
-
     # --- stepping ----------------------------------------------------------
 
     def step(self, nstep: int = 1) -> None:
-        """Advance ``nstep`` physics substeps of saturated semi-implicit Euler.
-
-        Each substep is v' = clip(v + u dt, -vmax, vmax), p' = p + v' dt. Runs of
-        substeps in which no axis can reach its limit go to MuJoCo in one call;
-        the substep in which an axis reaches it gets the force that lands it
-        exactly on the limit.
-        """
-        m, d = self._raw_model, self._raw_data
-        qvel, dadr, vmax = self._qvel, self._dadr, self.velocity_limit_mps
-        qpos, qadr = self._qpos, self._qsel
-        u = self._u.tolist()
-        dt = m.opt.timestep
-        remaining = nstep
-        record = self.record_substeps
-        if record:
-            # One substep per call: MuJoCo's contacts and the positions of every substep are seen.
-            trajectory = np.empty((nstep + 1, len(dadr)))
-            trajectory[0] = qpos[qadr]
-            self.substep_obstacle_contact[:] = False
-            self.substep_robot_contact[:] = False
-            done = 0
-        # Plain Python floats: for a handful of axes this is several times faster than numpy calls.
-        while remaining > 0:
-            v = qvel[dadr].tolist()
-            force = [0.0 if (abs(vi) >= vmax and ui * vi > 0) else ui for ui, vi in zip(u, v)]
-            # Whole substeps before the first axis would pass its limit under its own force.
-            to_limit = min(
-                ((vmax if f > 0 else -vmax) - vi) / (f * dt) for f, vi in zip(force, v) if f != 0.0
-            ) if any(force) else math.inf
-            if to_limit < 1 - 1e-9:
-                # The limit is reached within this substep: apply the force that lands exactly on it.
-                force = [(min(vmax, max(-vmax, vi + f * dt)) - vi) / dt for f, vi in zip(force, v)]
-                chunk = 1
-            else:
-                chunk = remaining if to_limit >= remaining else int(to_limit + 1e-9)
-            d.ctrl[self._act] = force
-            if record:
-                # The same force schedule, one substep per call, so both paths give identical states.
-                for _ in range(chunk):
-                    mujoco.mj_step(m, d)
-                    done += 1
-                    trajectory[done] = qpos[qadr]
-                    # d.contact holds the contacts found at the start of this substep; those of the first
-                    # substep are the previous control step's end state, which the task judged already.
-                    if done > 1 and d.ncon:
-                        self._record_contacts()
-            else:
-                mujoco.mj_step(m, d, chunk)
-            remaining -= chunk
-        # Contacts can add speed too (a push from another robot): clip what they added.
-        qvel[dadr] = np.clip(qvel[dadr], -vmax, vmax)
-        self.substep_positions = (trajectory + self._origin).reshape(nstep + 1, -1, 2) if record else None
-        # Derived quantities (xpos, contacts) for rendering, at the new state.
-        mujoco.mj_kinematics(m, d)
-
-    def _record_contacts(self) -> None:
-        """Flag robots in MuJoCo contact (distance <= 0) with an obstacle or another robot."""
-        contact = self._raw_data.contact
-        touching = contact.dist <= 0.0  # a geom margin > 0 reports contacts before they touch
-        geoms = contact.geom[touching]
-        robot = self._geom_robot[geoms]  # (c, 2) robot index of each side, -1 if none
-        obstacle = self._geom_obstacle[geoms]
-        for a, b in ((0, 1), (1, 0)):
-            self.substep_obstacle_contact[robot[(robot[:, a] >= 0) & obstacle[:, b], a]] = True
-        pair = (robot[:, 0] >= 0) & (robot[:, 1] >= 0) & (robot[:, 0] != robot[:, 1])
-        self.substep_robot_contact[robot[pair].reshape(-1)] = True
+        """One control step of this cell (dm_control passes the substeps; the cell physics knows them)."""
+        if self.cells is None or nstep != self.cells.substeps:
+            raise RuntimeError(f"WeldPhysics.step({nstep}): a welding cell steps whole control steps of {getattr(self.cells, 'substeps', '?')} substeps")
+        self.cells.step()
+        self.pull()
 
 
 def _model_arrays(model: mujoco.MjModel) -> list[str]:

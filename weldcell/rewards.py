@@ -41,14 +41,14 @@ def welding_reward(welding: np.ndarray) -> np.ndarray:
 def distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndarray) -> np.ndarray:
     """Eq. (4), our reading: minus the distance of each free robot to its nearest claimable arc start.
 
-    d_start (n, m): d(i, j, t), robot i to the start of arc j, metres;
-    welding (n,) bool (sa(i, t)); claimable (m,) bool (neither welded nor
-    being welded). Returns (n,) <= 0.
+    d_start (..., n, m): d(i, j, t), robot i to the start of arc j, metres;
+    welding (..., n) bool (sa(i, t)); claimable (..., m) bool (neither welded
+    nor being welded). Returns (..., n) <= 0; 0 in a cell with nothing claimable.
     """
-    if not claimable.any():
-        return np.zeros(len(welding))
-    nearest = np.minimum.reduce(d_start[:, claimable], axis=1)
-    return np.where(welding, 0.0, -nearest)
+    if d_start.shape[-1] == 0:
+        return np.zeros(welding.shape)
+    nearest = np.minimum.reduce(np.where(claimable[..., None, :], d_start, np.inf), axis=-1)
+    return np.where(welding | np.isinf(nearest), 0.0, -nearest)
 
 
 def idle_motion_reward(speed: np.ndarray, welding: np.ndarray, claimable: np.ndarray, penalty: float) -> np.ndarray:
@@ -56,32 +56,33 @@ def idle_motion_reward(speed: np.ndarray, welding: np.ndarray, claimable: np.nda
 
     Our reading of r_d gives such an idle robot 0 whatever it does, so a
     learned idle robot coasts about the cell (nothing damps it) and the
-    paths are far from the paper's "near-shortest". speed (n,) is in m/s;
-    returns (n,) <= 0, all zeros while an arc is claimable or penalty is 0.
+    paths are far from the paper's "near-shortest". speed (..., n) is in m/s;
+    returns (..., n) <= 0, zeros in a cell while an arc is claimable or when penalty is 0.
     """
-    if penalty == 0.0 or claimable.any():
-        return np.zeros(len(welding))
-    return np.where(welding, 0.0, -penalty * speed)
+    if penalty == 0.0:
+        return np.zeros(welding.shape)
+    idle = ~welding & ~claimable.any(axis=-1, keepdims=True)
+    return np.where(idle, -penalty * speed, 0.0)
 
 
 def obstacle_contacts(d_obstacle: np.ndarray, robot_radii: np.ndarray, obstacle_radii: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    """(n,) bool: ||p_i - p_Ok|| <= D_i + D_m + margin for some obstacle k (the test of eq. 5 when margin is 0).
+    """(..., n) bool: ||p_i - p_Ok|| <= D_i + D_m + margin for some obstacle k (the test of eq. 5 when margin is 0).
 
-    d_obstacle (n, k) is ||p_i - p_Ok|| in metres.
+    d_obstacle (..., n, k) is ||p_i - p_Ok|| in metres; robot_radii (..., n), obstacle_radii (..., k).
     """
-    if d_obstacle.shape[1] == 0:
-        return np.zeros(len(d_obstacle), bool)
-    return np.logical_or.reduce(d_obstacle <= robot_radii[:, None] + obstacle_radii[None, :] + margin, axis=1)
+    if d_obstacle.shape[-1] == 0:
+        return np.zeros(d_obstacle.shape[:-1], bool)
+    return np.logical_or.reduce(d_obstacle <= robot_radii[..., :, None] + obstacle_radii[..., None, :] + margin, axis=-1)
 
 
 def robot_contacts(d_neighbour: np.ndarray, robot_radii: np.ndarray, others: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    """(n,) bool: ||p_i - p_j|| <= D_i + D_j + margin for some other robot j (contact when margin is 0).
+    """(..., n) bool: ||p_i - p_j|| <= D_i + D_j + margin for some other robot j (contact when margin is 0).
 
-    d_neighbour (n, n-1) is the distance to robot ``others[i, s]``.
+    d_neighbour (..., n, n-1) is the distance to robot ``others[i, s]``; robot_radii (..., n).
     """
-    if d_neighbour.shape[1] == 0:
-        return np.zeros(len(d_neighbour), bool)
-    return np.logical_or.reduce(d_neighbour <= robot_radii[:, None] + robot_radii[others] + margin, axis=1)
+    if d_neighbour.shape[-1] == 0:
+        return np.zeros(d_neighbour.shape[:-1], bool)
+    return np.logical_or.reduce(d_neighbour <= robot_radii[..., :, None] + robot_radii[..., others] + margin, axis=-1)
 
 
 def other_robots(n: int) -> np.ndarray:

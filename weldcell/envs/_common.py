@@ -4,7 +4,7 @@ Copies (``copy.deepcopy``, ``pickle``; SuperSuit, Ray and subprocess vector
 envs need them) are made by building the env again from its constructor
 arguments and then restoring the state of the episode: MuJoCo's integration
 state (time, qpos, qvel, ctrl, warm start), the task's Python state (welding
-state, statistics, RNG, the current layout of a ``random:`` scene), the
+state, statistics, RNG, the current layout of a ``random:`` scene: :meth:`WeldCells.cell_state`), the
 dm_control step counter and the adapter's own fields. A copy continues exactly
 like the original.
 """
@@ -120,7 +120,7 @@ class CellAdapter:
         mujoco.mj_getState(m, d, physics_state, _PHYSICS_STATE)
         state = {k: v for k, v in self.__dict__.items() if k not in _REBUILT}
         state["_cell_state"] = {
-            "task": self.task.__dict__,  # plain Python and NumPy state (the Scene pickles as MJCF text)
+            "task": self.task.cells.cell_state(0),  # plain NumPy state (a random: layout pickles as MJCF text)
             "physics": physics_state,
             # dm_control's episode bookkeeping has no public setter.
             "steps": (self.environment._step_count, self.environment._reset_next_step),
@@ -132,14 +132,10 @@ class CellAdapter:
         cell = state.pop("_cell_state")
         self._init_cell(*state["_init_args"])
         self.__dict__.update(state)
-        self.task.__dict__.update(cell["task"])
-        # What the task derives from the layout is built again: the observer writes through views
-        # of one buffer, and a copied view is a separate array.
-        self.task._adopt_scene(self.task.scene)
-        if self.task.random_layout is not None:
-            # A random: scene is in this episode's layout, not the one the constructor drew.
-            self.physics.adopt_layout(self.task.scene)
+        self.task.cells.set_cell_state(0, cell["task"])  # a random: scene is in this episode's layout again
+        self.physics.bind_scene(self.task.scene)
         m, d = self.physics.model.ptr, self.physics.data.ptr
         mujoco.mj_setState(m, d, cell["physics"], _PHYSICS_STATE)
         mujoco.mj_forward(m, d)  # derived quantities (positions of bodies, contacts) for rendering
+        self.physics.push()
         self.environment._step_count, self.environment._reset_next_step = cell["steps"]

@@ -396,7 +396,7 @@ class PlannerPolicy:
         d_path = np.linalg.norm(where[:, None, :] - cell.arc_starts[None, :, :], axis=2)
         for k, d in enumerate(d_path):
             d_start[j] = d
-            captured = welding.capture(probe, d_start, cell.capture_radius_m)
+            captured = welding.pairs(welding.capture(probe, d_start, cell.capture_radius_m))
             if captured:
                 return k, captured[0][1]
         return -1, None

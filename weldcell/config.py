@@ -1,0 +1,98 @@
+"""Every task option (:class:`TaskConfig`): each is a keyword of :func:`weldcell.load` and a CLI flag."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from weldcell import rewards
+from weldcell.errors import OptionError, UnknownOptionError
+
+
+@dataclass
+class TaskConfig:
+    """Every task option; each is a keyword of :func:`weldcell.load` and a CLI flag."""
+
+    weights: tuple[float, float, float] | str = (1.0, 1.0, 1.0)
+    """Reward weights (k1, k2, k3) of eq. (2), or a preset name: equal, weld, distance, collision."""
+    capture_radius_m: float = 0.05
+    """A free robot starts welding an arc when its centre is this close to the arc's start."""
+    weld_speed_mps: float = 0.1
+    """Constant speed along the seam while welding (assumption 1)."""
+    sensing_radius_m: float = 0.5
+    """Neighbours and obstacles farther than this are masked out of a robot's observation."""
+    start_jitter_m: float = 0.0
+    """Each episode, robots start uniformly within +-this of their file position (per axis)."""
+    time_limit_steps: int = 200
+    """Episode length in control steps before truncation (the paper's 200 step iterations)."""
+    control_timestep_s: float = 0.1
+    """Seconds per control step; the physics timestep (0.01 s in the bundled scenes) divides it."""
+    robot_collision_penalty: bool = True
+    """Add -1 to r_c (eq. 5) when a robot touches another robot."""
+    clearance_margin_m: float = 0.0
+    """r_c (eq. 5) already fires this close to contact (||p_i - p_Ok|| <= D_i + D_m + margin); 0 is the paper's test.
+
+    A safety margin for training: the collision flags in ``info`` and every
+    reported metric always use the exact contact test."""
+    idle_motion_penalty: float = 0.0
+    """r_d (eq. 4) of a free robot once no arc is claimable becomes -this * its speed (m/s) instead of 0; 0 is the paper."""
+    velocity_limit_mps: float = 1.0
+    """Per-axis speed limit of eq. (1)."""
+    team_reward: bool = False
+    """Return one scalar reward per step, the sum of the robots' eq. (2) rewards (for single-agent dm_env users,
+    e.g. Shimmy's DmControlCompatibilityV0); False returns the (n,) per-robot rewards."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.weights, str):
+            if self.weights not in rewards.WEIGHT_PRESETS:
+                raise OptionError(
+                    f"weights={_plain(self.weights)} is not a preset; use one of {', '.join(rewards.WEIGHT_PRESETS)} or k1,k2,k3"
+                )
+            self.weights = rewards.WEIGHT_PRESETS[self.weights]
+        try:
+            weights = tuple(float(w) for w in self.weights)
+        except (TypeError, ValueError):
+            raise OptionError(f"weights={_plain(self.weights)}: give three numbers k1,k2,k3 or a preset name") from None
+        if len(weights) != 3 or not all(np.isfinite(weights)):
+            raise OptionError(f"weights={_plain(self.weights)}: give three finite numbers k1,k2,k3")
+        if min(weights) < 0:
+            # k2 and k3 scale penalties (r_d, r_c <= 0): a negative weight would reward distance or contact.
+            raise OptionError(f"weights={_plain(self.weights)}: the weights of eq. (2) must be >= 0")
+        self.weights = weights
+        for name in ("capture_radius_m", "weld_speed_mps", "control_timestep_s", "velocity_limit_mps"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+                raise OptionError(f"{name}={_plain(value)}: must be a positive number")
+        for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m", "idle_motion_penalty"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise OptionError(f"{name}={_plain(value)}: must be a number >= 0")
+        for name in ("robot_collision_penalty", "team_reward"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise OptionError(f"{name}={_plain(getattr(self, name))}: must be True or False")
+        if not isinstance(self.time_limit_steps, int) or self.time_limit_steps < 1:
+            raise OptionError(f"time_limit_steps={_plain(self.time_limit_steps)}: must be a whole number >= 1")
+
+    @classmethod
+    def from_options(cls, **options) -> TaskConfig:
+        """The config for keyword options; an unknown keyword raises a TypeError, as Python's own calls do."""
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(options) - set(names))
+        if unknown:
+            # Python's wording ("got an unexpected keyword argument 'x'"): clients such as TorchRL's GymEnv
+            # probe optional keywords and look for exactly this TypeError.
+            raise UnknownOptionError(
+                f"weldcell got an unexpected keyword argument '{unknown[0]}'; the task options are {', '.join(names)}"
+            )
+        return cls(**options)
+
+
+def _plain(value) -> str:
+    """A value as a user wrote it: 0.5 and (1.0, 2.0), not np.float64(0.5)."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, (tuple, list)):
+        return "(" + ", ".join(_plain(v) for v in value) + ")"
+    return repr(value)
