@@ -106,6 +106,7 @@ class WeldCells:
             self.arc_starts, self.arc_ends, self.robot_radii, self.obstacle_centers, self.obstacle_radii, cfg.sensing_radius_m
         )
         self.others = self.observer.others
+        self._layout_changed()
         # Every observation entry is a position inside the walls, a difference of two (<= the workspace's
         # extent), a speed or a difference of speeds, a 0/1 flag, a progress in [0, 1] or a radius, so this
         # bounds them all with room to spare.
@@ -142,6 +143,9 @@ class WeldCells:
     def _layout_changed(self) -> None:
         self.geometry = welding.ArcGeometry(self.arc_starts, self.arc_ends)
         self.observer.set_layout(self.arc_starts, self.arc_ends, self.robot_radii, self.obstacle_centers, self.obstacle_radii)
+        # D_i + D_m and D_i + D_j of eq. (5), per cell: constant until the layout changes.
+        self._obstacle_contact = rewards.obstacle_contact_distance(self.robot_radii, self.obstacle_radii)
+        self._robot_contact = rewards.robot_contact_distance(self.robot_radii, self.others)
 
     # --- episodes ----------------------------------------------------------------
 
@@ -249,31 +253,32 @@ class WeldCells:
         """Forces (B, n, 2) for the next physics step: clipped to [-1, 1]; welding robots get none."""
         if self.time_stages:
             self._clock = time.perf_counter()
-        u = np.clip(forces, -1.0, 1.0)
+        u = np.minimum(np.maximum(forces, -1.0), 1.0)  # np.clip, without its Python-level overhead
         is_welding = self.state.robot_arc != welding.FREE
         # Welding robots move along the seam on their own (assumption 1): their actions are ignored,
         # and they are heavy, so nobody drives through them.
         u[is_welding] = 0.0
         self.physics.set_forces(u)
         self.physics.set_welding(is_welding)
-        # Where the robots start the step, kept when the step needs its substep path (None: it doesn't).
-        self._start = self.physics.robot_positions() if self._contact_or_capture_possible() else None
+        self._find_close_pairs()
         self._mark("actions")
 
-    def _contact_or_capture_possible(self) -> bool:
-        """Whether some robot of some cell may touch something or capture an arc start within this step.
+    def _find_close_pairs(self) -> None:
+        """The (cell, robot, arc start / obstacle / other robot) pairs that may capture or touch within this step.
 
         Judged on the distances at the end of the last step: a robot moves at most ``_reach_m`` per
-        step (two robots twice that towards each other). When nothing is that close anywhere, the
-        step skips the substep-by-substep look (contacts, swept capture), which could change nothing.
+        step (two robots twice that towards each other). Only these pairs are followed substep by
+        substep (swept capture, contacts between control steps); for any other pair that look could
+        change nothing. When there are none, the step keeps no substep path at all.
         """
         prox, reach = self.proximity, self._reach_m + 1e-9
-        if self.n_arcs and (prox.d_start <= self.config.capture_radius_m + reach).any():
-            return True
+        self._near_start = np.nonzero(prox.d_start <= self.config.capture_radius_m + reach)
         # The contact tests of eq. (5) with the reach as their margin.
-        if rewards.obstacle_contacts(prox.d_obstacle, self.robot_radii, self.obstacle_radii, reach).any():
-            return True
-        return bool(rewards.robot_contacts(prox.d_neighbour, self.robot_radii, self.others, 2.0 * reach).any())
+        self._near_obstacle = np.nonzero(rewards.touching(prox.d_obstacle, self._obstacle_contact, reach))
+        self._near_robot = np.nonzero(rewards.touching(prox.d_neighbour, self._robot_contact, 2.0 * reach))
+        close = self._near_start[0].size or self._near_obstacle[0].size or self._near_robot[0].size
+        # Where the robots start the step, kept when some pair needs the substep path (None: none does).
+        self._start = self.physics.robot_positions() if close else None
 
     def update(self) -> None:
         """Everything after the physics step: state machine, snapping, collisions, path length, rewards."""
@@ -286,13 +291,15 @@ class WeldCells:
             # Free again, standing still at the end point.
             positions[cell, robot] = g.ends[cell, finished[cell, robot]]
             physics.set_robot_state(cell, robot, positions[cell, robot], np.zeros((cell.size, 2)))
+        d_start = g.start_distances(positions)
         path = None
-        if self._start is not None:  # apply_actions judged a contact or capture possible in this step
-            # Capture along the path of this step (a robot passing over a start at speed captures it).
-            path = np.concatenate((self._start[:, None], physics.substep_positions()), axis=1)
-            d_start = g.swept_start_distances(path)
-        else:
-            d_start = g.start_distances(positions)
+        if self._start is not None:  # some pair may capture or touch within this step: follow its substeps
+            path = np.concatenate((self._start[:, None], physics.substep_positions()), axis=1)  # (B, K + 1, n, 2)
+            cell, robot, arc = self._near_start
+            if cell.size:
+                # Capture along the path of this step (a robot passing over a start at speed captures it).
+                # Any other pair stays farther than the capture radius all step, as its end distance says.
+                d_start[cell, robot, arc] = welding.path_distances(path[cell, :, robot], g.starts[cell, arc])
         self.captured_arc = welding.capture(state, d_start, cfg.capture_radius_m)
         cell, robot = np.nonzero(state.robot_arc != welding.FREE)
         if cell.size:
@@ -311,19 +318,22 @@ class WeldCells:
         self._mark("state machine")
 
         # Rewards, eqs. (2)-(5). A contact counts when the robots touch at the end of the step or at any
-        # substep (a graze between two control steps is still a collision): the same tests of eq. (5)
-        # on the positions MuJoCo reached after each substep.
-        radii, obstacle_radii = self.robot_radii, self.obstacle_radii
-        self.obstacle_hit = rewards.obstacle_contacts(prox.d_obstacle, radii, obstacle_radii)
-        self.robot_hit = rewards.robot_contacts(prox.d_neighbour, radii, self.others)
+        # substep (a graze between two control steps is still a collision): the same test of eq. (5) on
+        # the positions MuJoCo reached after each substep, for the pairs that were close enough.
+        self.obstacle_hit = rewards.any_contact(prox.d_obstacle, self._obstacle_contact)
+        self.robot_hit = rewards.any_contact(prox.d_neighbour, self._robot_contact)
         if path is not None:
             sub = path[:, 1:]  # (B, K, n, 2) after each substep
-            delta = sub[:, :, :, None, :] - self.obstacle_centers[:, None, None, :, :]
-            d_obstacle = np.hypot(delta[..., 0], delta[..., 1])
-            self.obstacle_hit |= rewards.obstacle_contacts(d_obstacle, radii[:, None], obstacle_radii[:, None]).any(axis=1)
-            delta = sub[:, :, self.others] - sub[:, :, :, None, :]
-            d_neighbour = np.hypot(delta[..., 0], delta[..., 1])
-            self.robot_hit |= rewards.robot_contacts(d_neighbour, radii[:, None], self.others).any(axis=1)
+            cell, robot, obstacle = self._near_obstacle
+            if cell.size:
+                delta = sub[cell, :, robot] - self.obstacle_centers[cell, obstacle][:, None, :]  # (P, K, 2)
+                hit = rewards.touching(np.hypot(delta[..., 0], delta[..., 1]), self._obstacle_contact[cell, robot, obstacle, None]).any(axis=1)
+                self.obstacle_hit[cell[hit], robot[hit]] = True
+            cell, robot, slot = self._near_robot
+            if cell.size:
+                delta = sub[cell, :, robot] - sub[cell, :, self.others[robot, slot]]
+                hit = rewards.touching(np.hypot(delta[..., 0], delta[..., 1]), self._robot_contact[cell, robot, slot, None]).any(axis=1)
+                self.robot_hit[cell[hit], robot[hit]] = True
         is_welding = state.robot_arc != welding.FREE
         r_w = rewards.welding_reward(is_welding)
         claimable = welding.claimable(state)
@@ -334,8 +344,8 @@ class WeldCells:
         near_obstacle, near_robot = self.obstacle_hit, self.robot_hit
         if cfg.clearance_margin_m > 0.0:  # r_c with a safety margin; the hit flags above stay exact contacts
             margin = cfg.clearance_margin_m
-            near_obstacle = self.obstacle_hit | rewards.obstacle_contacts(prox.d_obstacle, radii, obstacle_radii, margin)
-            near_robot = self.robot_hit | rewards.robot_contacts(prox.d_neighbour, radii, self.others, margin)
+            near_obstacle = self.obstacle_hit | rewards.any_contact(prox.d_obstacle, self._obstacle_contact, margin)
+            near_robot = self.robot_hit | rewards.any_contact(prox.d_neighbour, self._robot_contact, margin)
         r_c = rewards.collision_reward(near_obstacle, near_robot, cfg.robot_collision_penalty)
         self.reward_terms = {"weld": r_w, "distance": r_d, "collision": r_c}
         self.rewards = rewards.total_reward(cfg.weights, r_w, r_d, r_c)

@@ -261,6 +261,8 @@ class WeldPhysics(dm_mujoco.Physics):
     """
 
     cells: CellPhysics | None = None
+    placed = False
+    """Set when robots were placed through this view since the last step (the task then reads them from the MjData)."""
 
     @classmethod
     def from_scene(cls, scene: Scene) -> WeldPhysics:
@@ -286,6 +288,7 @@ class WeldPhysics(dm_mujoco.Physics):
     def push(self) -> None:
         """MjData -> the cell state (what a user wrote into the data between steps counts)."""
         mujoco.mj_getState(self.model.ptr, self.data.ptr, self.cells.state[0], STATE)
+        self.placed = False
 
     def pull(self) -> None:
         """The cell state -> MjData, with positions of bodies and contacts for rendering."""
@@ -313,12 +316,14 @@ class WeldPhysics(dm_mujoco.Physics):
             self._qpos[self._qadr] = np.asarray(positions, float).reshape(-1) - self._origin
         else:
             self._qpos[self._qadr2[robots]] = np.asarray(positions, float) - self._origin2[robots]
+        self.placed = True
 
     def set_robot_velocities(self, velocities: np.ndarray, robots=None) -> None:
         if robots is None:
             self._qvel[self._dadr] = np.asarray(velocities, float).reshape(-1)
         else:
             self._qvel[self._dadr2[robots]] = velocities
+        self.placed = True
 
     # --- stepping ----------------------------------------------------------
 
@@ -326,8 +331,7 @@ class WeldPhysics(dm_mujoco.Physics):
         """One control step of this cell (dm_control passes the substeps; the cell physics knows them)."""
         if self.cells is None or nstep != self.cells.substeps:
             raise RuntimeError(f"WeldPhysics.step({nstep}): a welding cell steps whole control steps of {getattr(self.cells, 'substeps', '?')} substeps")
-        self.cells.step()
-        self.pull()
+        self.cells.step()  # the task's after_step puts the result (welders snapped) into the MjData
 
 
 def _model_arrays(model: mujoco.MjModel) -> list[str]:

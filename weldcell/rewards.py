@@ -65,14 +65,34 @@ def idle_motion_reward(speed: np.ndarray, welding: np.ndarray, claimable: np.nda
     return np.where(idle, -penalty * speed, 0.0)
 
 
+def obstacle_contact_distance(robot_radii: np.ndarray, obstacle_radii: np.ndarray) -> np.ndarray:
+    """(..., n, k) D_i + D_m: the centre distance at which robot i touches obstacle k (eq. 5)."""
+    return robot_radii[..., :, None] + obstacle_radii[..., None, :]
+
+
+def robot_contact_distance(robot_radii: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """(..., n, n-1) D_i + D_j for robot i and its neighbour slots ``others[i]``."""
+    return robot_radii[..., :, None] + robot_radii[..., others]
+
+
+def touching(distance: np.ndarray, contact_distance: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """The contact test of eq. (5): ||p_a - p_b|| <= D_a + D_b (+ margin), elementwise."""
+    return distance <= (contact_distance + margin if margin else contact_distance)
+
+
+def any_contact(distance: np.ndarray, contact_distance: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """(..., n) bool: :func:`touching` for some entry of the last axis."""
+    if distance.shape[-1] == 0:
+        return np.zeros(distance.shape[:-1], bool)
+    return np.logical_or.reduce(touching(distance, contact_distance, margin), axis=-1)
+
+
 def obstacle_contacts(d_obstacle: np.ndarray, robot_radii: np.ndarray, obstacle_radii: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """(..., n) bool: ||p_i - p_Ok|| <= D_i + D_m + margin for some obstacle k (the test of eq. 5 when margin is 0).
 
     d_obstacle (..., n, k) is ||p_i - p_Ok|| in metres; robot_radii (..., n), obstacle_radii (..., k).
     """
-    if d_obstacle.shape[-1] == 0:
-        return np.zeros(d_obstacle.shape[:-1], bool)
-    return np.logical_or.reduce(d_obstacle <= robot_radii[..., :, None] + obstacle_radii[..., None, :] + margin, axis=-1)
+    return any_contact(d_obstacle, obstacle_contact_distance(robot_radii, obstacle_radii), margin)
 
 
 def robot_contacts(d_neighbour: np.ndarray, robot_radii: np.ndarray, others: np.ndarray, margin: float = 0.0) -> np.ndarray:
@@ -80,9 +100,7 @@ def robot_contacts(d_neighbour: np.ndarray, robot_radii: np.ndarray, others: np.
 
     d_neighbour (..., n, n-1) is the distance to robot ``others[i, s]``; robot_radii (..., n).
     """
-    if d_neighbour.shape[-1] == 0:
-        return np.zeros(d_neighbour.shape[:-1], bool)
-    return np.logical_or.reduce(d_neighbour <= robot_radii[..., :, None] + robot_radii[..., others] + margin, axis=-1)
+    return any_contact(d_neighbour, robot_contact_distance(robot_radii, others), margin)
 
 
 def other_robots(n: int) -> np.ndarray:

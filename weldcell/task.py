@@ -155,7 +155,8 @@ class WeldingTask(base.Task):
         self.cells.apply_actions(u.reshape(1, n, 2))
 
     def after_step(self, physics: WeldPhysics) -> None:
-        physics.push()  # the stepped state, or what a caller placed in the MjData
+        if physics.placed:  # robots placed by hand since the step (tests, scripted set-ups)
+            physics.push()
         self.cells.update()
         physics.pull()
 

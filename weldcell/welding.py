@@ -73,21 +73,32 @@ class ArcGeometry:
         """(..., n, m) closest approach of each robot's path to each arc's start.
 
         ``path`` (..., K + 1, n, 2) holds the robots' positions at the start of a
-        control step and after each of its K physics substeps; between two of
-        them a robot moves in a straight line (one semi-implicit Euler substep),
-        so this is the distance from each start to a polyline.
+        control step and after each of its K physics substeps (:func:`path_distances`).
         """
-        a, b = path[..., :-1, :, None, :], path[..., 1:, :, None, :]  # (..., K, n, 1, 2) segment ends
-        ab = b - a
-        ap = self.starts[..., None, None, :, :] - a  # (..., K, n, m, 2)
-        length2 = (ab * ab).sum(axis=-1)
-        t = np.clip((ap * ab).sum(axis=-1) / np.where(length2 > 0.0, length2, 1.0), 0.0, 1.0)
-        gap = ap - t[..., None] * ab
-        return np.hypot(gap[..., 0], gap[..., 1]).min(axis=-3)
+        paths = np.moveaxis(path, -2, -3)[..., :, None, :, :]  # (..., n, 1, K + 1, 2)
+        return path_distances(paths, self.starts[..., None, :, :])
+
 
     def point(self, arc: np.ndarray, progress: np.ndarray) -> np.ndarray:
         """Points at ``progress`` (0..1) along arcs ``arc`` of one cell -> (len(arc), 2)."""
         return self.starts[arc] + progress[:, None] * (self.ends[arc] - self.starts[arc])
+
+
+def path_distances(path: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Closest approach of polylines ``path`` (..., K + 1, 2) to points ``point`` (..., 2); broadcasts.
+
+    A path holds a robot's positions at the start of a control step and after
+    each physics substep; between two of them the robot moves in a straight
+    line (one semi-implicit Euler substep), so this is the exact distance from
+    the point to the path it swept.
+    """
+    a, b = path[..., :-1, :], path[..., 1:, :]
+    ab = b - a
+    ap = point[..., None, :] - a
+    length2 = (ab * ab).sum(axis=-1)
+    t = np.clip((ap * ab).sum(axis=-1) / np.where(length2 > 0.0, length2, 1.0), 0.0, 1.0)
+    gap = ap - t[..., None] * ab
+    return np.hypot(gap[..., 0], gap[..., 1]).min(axis=-1)
 
 
 @dataclass
@@ -168,21 +179,22 @@ def advance(state: WeldState, geometry: ArcGeometry, dt_s: float, weld_speed_mps
     Returns (..., n) int: the arc each robot finished this step, -1 for none.
     Those arcs are WELDED and those robots FREE.
     """
-    finished = np.full(state.robot_arc.shape, FREE, np.int64)
     if state.robot_arc.max(initial=FREE) == FREE:
-        return finished  # the common case: nobody welds
+        return np.full(state.robot_arc.shape, FREE, np.int64)  # the common case: nobody welds
     status, _, progress, robot_arc = _flat(state)
-    lengths = np.broadcast_to(geometry.lengths, state.arc_progress.shape).reshape(progress.shape)
+    lengths = geometry.lengths.reshape(-1, progress.shape[1])
     cell, robot = np.nonzero(robot_arc != FREE)
     arc = robot_arc[cell, robot]
-    now = progress[cell, arc] + weld_speed_mps * dt_s / lengths[cell, arc]
+    now = progress[cell, arc] + weld_speed_mps * dt_s / lengths[cell if len(lengths) > 1 else 0, arc]
     progress[cell, arc] = np.minimum(now, 1.0)
+    finished = np.full(robot_arc.shape, FREE, np.int64)
     done = now >= 1.0 - 1e-9
-    cell, robot, arc = cell[done], robot[done], arc[done]
-    status[cell, arc] = WELDED
-    robot_arc[cell, robot] = FREE
-    finished.reshape(robot_arc.shape)[cell, robot] = arc
-    return finished
+    if done.any():
+        cell, robot, arc = cell[done], robot[done], arc[done]
+        status[cell, arc] = WELDED
+        robot_arc[cell, robot] = FREE
+        finished[cell, robot] = arc
+    return finished.reshape(state.robot_arc.shape)
 
 
 def capture(state: WeldState, d_start: np.ndarray, capture_radius_m: float) -> np.ndarray:
