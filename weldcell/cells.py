@@ -38,6 +38,7 @@ from weldcell.geometry import pairwise_distances
 from weldcell.observations import LocalObserver
 from weldcell.physics import CellPhysics, cell_models
 from weldcell.scene import Scene, load_scene
+from weldcell.snapshot import CellSnapshot, read_only
 
 
 def first_scene(scene: str | Path | Scene, seed=None) -> tuple[Scene, tuple[int, int, int] | None]:
@@ -361,6 +362,33 @@ class WeldCells:
     def terminated(self) -> np.ndarray:
         """(B,) every arc of the cell is welded (a real terminal state)."""
         return (self.state.arc_status == welding.WELDED).all(axis=1)
+
+    def snapshot(self, b: int) -> CellSnapshot:
+        """A read-only copy of cell ``b`` as it is now, for scripted policies (they never read the task itself)."""
+        s, cfg = self.state, self.config
+        copy = lambda array: read_only(array[b], copy=True)  # noqa: E731
+        g = self.geometry
+        return CellSnapshot(
+            scene=self.scenes[b],
+            workspace=self.scenes[b].workspace,
+            positions=copy(self.positions),
+            velocities=copy(self.velocities),
+            robot_radii=copy(self.robot_radii),
+            arc_starts=copy(g.starts),
+            arc_ends=copy(g.ends),
+            arc_lengths=copy(g.lengths),
+            arc_directions=copy(g.directions),
+            state=welding.WeldState(
+                arc_status=copy(s.arc_status), arc_robot=copy(s.arc_robot),
+                arc_progress=copy(s.arc_progress), robot_arc=copy(s.robot_arc),
+            ),
+            obstacle_centers=copy(self.obstacle_centers),
+            obstacle_radii=copy(self.obstacle_radii),
+            capture_radius_m=float(cfg.capture_radius_m),
+            weld_speed_mps=float(cfg.weld_speed_mps),
+            control_timestep_s=float(cfg.control_timestep_s),
+            velocity_limit_mps=float(cfg.velocity_limit_mps),
+        )
 
     # --- one cell's state, for copies of the single envs ------------------------------------
 

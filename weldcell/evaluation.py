@@ -1,7 +1,8 @@
-"""Policy-agnostic evaluation over the PettingZoo env.
+"""Policy-agnostic evaluation over the batched env.
 
 Any :class:`weldcell.policies.Policy` (scripted, planner, or a trained
-checkpoint loaded by the CLI) is rolled out by :func:`run_episode`; all the
+checkpoint loaded by the CLI) is rolled out by the one rollout loop,
+:func:`weldcell.rollout.run_episodes` (:func:`run_episode` for one); all the
 numbers a report needs are computed from those episodes in one place,
 :func:`summarize`, so a new metric is one line there.
 
@@ -19,7 +20,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,70 +28,9 @@ import numpy as np
 
 from weldcell.files import atomic_write
 from weldcell.policies import Policy
+from weldcell.rollout import RATIO_MAX_ARCS, EpisodeResult, run_episodes, vector_env_like
 
-
-@dataclass
-class EpisodeResult:
-    """What one rollout of a policy did."""
-
-    seed: int | None
-    """Seed passed to ``env.reset`` (it draws the start jitter)."""
-    steps: int
-    """Control steps taken (≤ the time limit)."""
-    completed: bool
-    """Every arc was welded (a real terminal state)."""
-    arcs_welded: int
-    """Arcs welded by the end of the episode."""
-    makespan_steps: int | None
-    """Steps until the last arc was welded; None when the episode did not complete."""
-    obstacle_contact_steps: int
-    """Robot-steps in contact with an obstacle (0 means the episode touched no obstacle)."""
-    robot_contact_steps: int
-    """Robot-steps in contact with another robot (each robot of a touching pair counts)."""
-    returns: list[float]
-    """Undiscounted return of each robot (eq. 2 summed over the episode)."""
-    path_length_m: list[float]
-    """Distance travelled by each robot, metres."""
-    trajectory: np.ndarray | None = field(default=None, repr=False)
-    """(steps + 1, n_robots, 2) positions in metres, when recorded."""
-    path_length_ratio: float | None = None
-    """Total path length / the reference planner's shortest plan from the same start (completed episodes)."""
-    makespan_ratio: float | None = None
-    """Makespan / the reference planner's fastest plan from the same start (completed episodes)."""
-    planner_ratios_skipped: bool = False
-    """Ratios were asked for but skipped: the cell has more than ``ratio_max_arcs`` arcs (see RATIO_MAX_ARCS)."""
-
-    @property
-    def obstacle_collision(self) -> bool:
-        return self.obstacle_contact_steps > 0
-
-    @property
-    def robot_collision(self) -> bool:
-        return self.robot_contact_steps > 0
-
-    @property
-    def success(self) -> bool:
-        """Every arc welded and no obstacle touched (what the welding targets ask for)."""
-        return self.completed and not self.obstacle_collision
-
-    @property
-    def clean_success(self) -> bool:
-        """Every arc welded and no contact of any kind."""
-        return self.completed and not self.obstacle_collision and not self.robot_collision
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d.pop("trajectory")
-        return d
-
-
-RATIO_MAX_ARCS = 12
-"""Planner ratios are computed for cells of at most this many arcs, by default.
-
-Up to 12 arcs the reference plans are exact and take well under a second per
-episode; above, the planner's heuristic grows about as m^3 (2.7 s for 40 arcs,
-12.6 s for 80, minutes for 200, twice per episode), so ratios are skipped and
-the summary says so (``planner_ratios_skipped``)."""
+__all__ = ["EpisodeResult", "RATIO_MAX_ARCS", "Evaluation", "evaluate", "run_episode", "summarize", "score", "format_metrics", "comparison_table"]
 
 
 def run_episode(
@@ -101,54 +41,16 @@ def run_episode(
     planner_ratios: bool = False,
     ratio_max_arcs: int = RATIO_MAX_ARCS,
 ) -> EpisodeResult:
-    """Roll ``policy`` out for one episode of the PettingZoo ``env``.
+    """Roll ``policy`` out for one episode of ``env`` (a single env, or a vector env) with reset ``seed``.
 
     With ``planner_ratios`` the reference planner plans the same start state
     and the result carries the path-length and makespan ratios to it, for a
     cell of at most ``ratio_max_arcs`` arcs (else ``planner_ratios_skipped``).
     """
-    observations, infos = env.reset(seed=seed)
-    reference = None
-    skip_ratios = planner_ratios and len(env.task.scene.arcs) > ratio_max_arcs
-    if planner_ratios and not skip_ratios:
-        from weldcell.planning.metrics import reference_for_env
-
-        reference = reference_for_env(env)
-    policy.reset(env)
-    agents = list(env.possible_agents)
-    returns = np.zeros(len(agents))
-    obstacle_steps = robot_steps = steps = 0
-    terminated = False
-    positions = [np.array(env.task.positions, float)] if record_trajectory else None
-    while env.agents:
-        actions = policy.act(observations)
-        observations, rewards, terminations, truncations, infos = env.step(actions)
-        steps += 1
-        returns += [rewards[a] for a in agents]
-        obstacle_steps += sum(bool(infos[a]["obstacle_collision"]) for a in agents)
-        robot_steps += sum(bool(infos[a]["robot_collision"]) for a in agents)
-        terminated = any(terminations.values())
-        if positions is not None:
-            positions.append(np.array(env.task.positions, float))
-    result = EpisodeResult(
-        seed=seed,
-        steps=steps,
-        completed=terminated,
-        arcs_welded=int(infos[agents[0]]["arcs_welded"]),
-        makespan_steps=steps if terminated else None,
-        obstacle_contact_steps=obstacle_steps,
-        robot_contact_steps=robot_steps,
-        returns=returns.tolist(),
-        path_length_m=[float(infos[a]["path_length_m"]) for a in agents],
-        trajectory=np.stack(positions) if positions is not None else None,
-        planner_ratios_skipped=skip_ratios,
-    )
-    if reference is not None:
-        from weldcell.planning.metrics import quality_ratios
-
-        ratios = quality_ratios(reference, result.path_length_m, result.makespan_steps, env.task.config.control_timestep_s)
-        result.path_length_ratio, result.makespan_ratio = ratios.path_length_ratio, ratios.makespan_ratio
-    return result
+    return run_episodes(
+        vector_env_like(env), policy, [seed], record_trajectories=record_trajectory,
+        planner_ratios=planner_ratios, ratio_max_arcs=ratio_max_arcs,
+    )[0]
 
 
 def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = None) -> dict[str, Any]:
@@ -249,24 +151,24 @@ def evaluate(
     stop_when: Callable[[list[EpisodeResult]], bool] | None = None,
     planner_ratios: bool = False,
     ratio_max_arcs: int = RATIO_MAX_ARCS,
+    num_envs: int = 1,
 ) -> Evaluation:
     """Run ``episodes`` rollouts with reset seeds ``seed, seed+1, ...`` and summarise them.
 
-    ``stop_when(results_so_far)`` returning True ends the evaluation early (the
-    summary then covers the episodes run; ``metrics["episodes"]`` says how many).
+    ``env`` is a single env or a vector env of the cell; ``num_envs`` cells
+    run the episodes side by side (:func:`weldcell.rollout.run_episodes`; the
+    per-episode results do not depend on it). ``stop_when(results_so_far)``
+    returning True ends the evaluation early (the summary then covers the
+    episodes run; ``metrics["episodes"]`` says how many).
     """
-    results = []
-    for k in range(episodes):
-        result = run_episode(
-            env, policy, seed=seed + k, record_trajectory=record_trajectories, planner_ratios=planner_ratios, ratio_max_arcs=ratio_max_arcs
-        )
-        results.append(result)
-        if on_episode is not None:
-            on_episode(result)
-        if stop_when is not None and stop_when(results):
-            break
-    metrics = summarize(results, env.task.config.time_limit_steps)
-    scene = str(env.scene.source) if env.scene.source is not None else env.scene.label
+    venv = vector_env_like(env, num_envs)
+    results = run_episodes(
+        venv, policy, [seed + k for k in range(episodes)], record_trajectories=record_trajectories,
+        planner_ratios=planner_ratios, ratio_max_arcs=ratio_max_arcs, on_episode=on_episode, stop_when=stop_when,
+    )
+    metrics = summarize(results, venv.config.time_limit_steps)
+    scene = venv.scenes[0]
+    scene = str(scene.source) if scene.source is not None else scene.label
     return Evaluation(policy=label or type(policy).__name__, scene=scene, metrics=metrics, episodes=results)
 
 

@@ -891,48 +891,53 @@ def record_rollout(
         raise OptionError(f"--max-steps {max_steps}: simulate at least one step")
     if hold_last_s < 0:
         raise OptionError(f"--hold {hold_last_s}: seconds to hold the last frame must be >= 0")
-    physics, task = env.physics, env.task
-    config = task.config
+    from weldcell.physics import STATE
+    from weldcell.rollout import run_episodes, vector_env_like
+
+    venv = vector_env_like(env)  # the one rollout loop runs the episode; this draws it
+    cells = venv.cells
+    config = venv.config
     fps = real_time_fps(config.control_timestep_s) if fps is None else float(fps)
     if not fps > 0:
         raise OptionError(f"--fps {fps}: frames per second must be positive")
     path = Path(out)
     check_video_path(path, width, height)
     expected = config.time_limit_steps if max_steps is None else min(max_steps, config.time_limit_steps)
-    renderer = SceneRenderer(physics.model.ptr, width, height)
+    model = cells.physics.models[0]
+    data = mujoco.MjData(model)
+    renderer = SceneRenderer(model, width, height)
+    trails: list[list[np.ndarray]] = []
+    done = {"steps": 0, "last": None}
     try:
-        observations, _ = env.reset(seed=seed)
-        policy.reset(env)
-        trails: list[list[np.ndarray]] = [[p.copy()] for p in physics.robot_positions()]
-
-        def frame(step: int) -> np.ndarray:
-            status = np.asarray(task.state.arc_status)
-            info = FrameInfo(step, config.time_limit_steps, config.control_timestep_s, int(np.sum(status == WELDED)), len(status))
-            return renderer.render(
-                physics.data.ptr,
-                arc_status=status,
-                trails=[np.asarray(t) for t in trails],
-                info=info if overlay else None,
-            )
-
-        steps = 0
         with VideoWriter(path, fps, width, height) as video:
-            last = frame(0)
-            video.append(last)
-            while env.agents and (max_steps is None or steps < max_steps):
-                observations, *_ = env.step(policy.act(observations))
-                steps += 1
-                for trail, p in zip(trails, physics.robot_positions()):
-                    trail.append(p.copy())
-                last = frame(steps)
-                video.append(last)
-                if progress is not None:
+
+            def frame(venv, steps: np.ndarray) -> None:
+                step = int(steps[0])
+                if step < 0:
+                    return  # the episode is over (the loop reports once more)
+                if step == 0:
+                    trails[:] = [[p.copy()] for p in cells.positions[0]]
+                else:
+                    for trail, p in zip(trails, cells.positions[0]):
+                        trail.append(p.copy())
+                mujoco.mj_setState(model, data, cells.physics.state[0], STATE)
+                mujoco.mj_kinematics(model, data)
+                status = np.asarray(cells.state.arc_status[0])
+                info = FrameInfo(step, config.time_limit_steps, config.control_timestep_s, int(np.sum(status == WELDED)), len(status))
+                done["last"] = renderer.render(data, arc_status=status, trails=[np.asarray(t) for t in trails], info=info if overlay else None)
+                video.append(done["last"])
+                done["steps"] = step
+                if progress is not None and step > 0:
                     # The episode ended before the limit: the total becomes what it took.
-                    progress(steps, expected if env.agents else steps)
+                    running = not (cells.terminated[0] or step >= config.time_limit_steps)
+                    progress(step, expected if running and (max_steps is None or step < max_steps) else step)
+
+            run_episodes(venv, policy, [seed], on_step=frame, max_steps=max_steps)
             for _ in range(round(hold_last_s * fps)):
-                video.append(last)
+                video.append(done["last"])
             frames = video.frames
     finally:
         renderer.close()
-    status = np.asarray(task.state.arc_status)
+    steps = done["steps"]
+    status = np.asarray(cells.state.arc_status[0])
     return RolloutVideo(path, frames, steps, int(np.sum(status == WELDED)), len(status), backend(), fps)

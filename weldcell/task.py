@@ -33,7 +33,7 @@ from weldcell.config import TaskConfig
 from weldcell.observations import LocalObserver
 from weldcell.physics import WeldPhysics
 from weldcell.scene import Scene
-from weldcell.snapshot import CellSnapshot, read_only
+from weldcell.snapshot import CellSnapshot
 
 __all__ = ["TaskConfig", "WeldingTask", "WeldEnvironment", "load", "make_task"]
 
@@ -162,30 +162,7 @@ class WeldingTask(base.Task):
 
     def snapshot(self) -> CellSnapshot:
         """A read-only copy of the cell as it is now, for scripted policies (they never read the task itself)."""
-        s, g, cfg = self.state, self.geometry, self.config
-        return CellSnapshot(
-            scene=self.scene,
-            workspace=self.scene.workspace,
-            positions=read_only(self.positions, copy=True),
-            velocities=read_only(self.velocities, copy=True),
-            robot_radii=read_only(self.robot_radii),
-            arc_starts=read_only(g.starts),
-            arc_ends=read_only(g.ends),
-            arc_lengths=read_only(g.lengths),
-            arc_directions=read_only(g.directions),
-            state=welding.WeldState(
-                arc_status=read_only(s.arc_status, copy=True),
-                arc_robot=read_only(s.arc_robot, copy=True),
-                arc_progress=read_only(s.arc_progress, copy=True),
-                robot_arc=read_only(s.robot_arc, copy=True),
-            ),
-            obstacle_centers=read_only(self.obstacle_centers),
-            obstacle_radii=read_only(self.obstacle_radii),
-            capture_radius_m=float(cfg.capture_radius_m),
-            weld_speed_mps=float(cfg.weld_speed_mps),
-            control_timestep_s=float(cfg.control_timestep_s),
-            velocity_limit_mps=float(cfg.velocity_limit_mps),
-        )
+        return self.cells.snapshot(0)
 
     def get_reward(self, physics: WeldPhysics) -> np.ndarray | float:
         rewards = self.cells.rewards[0]

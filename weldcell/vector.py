@@ -22,6 +22,10 @@ Autoreset (``autoreset_mode``, Gymnasium's ``AutoresetMode``):
   ``infos["final_info"]`` (object arrays, None where nothing ended; masks
   ``infos["_final_obs"]``, ``infos["_final_info"]``), as Gymnasium's own
   vector envs do.
+- ``"disabled"``: nothing resets by itself; reset the sub-environments that
+  ended with ``reset(seed=[...], options={"reset_mask": mask})`` (seeds for the
+  masked ones), Gymnasium's convention. :func:`weldcell.rollout.run_episodes`
+  drives evaluation this way, one seed per episode.
 
 Infos are arrays over the batch with a ``_name`` mask each (all True here):
 ``arcs_welded`` (B,), ``robot_arc`` (B, n) (-1 free), ``obstacle_collision``
@@ -55,11 +59,14 @@ _INFO_KEYS = ("arcs_welded", "robot_arc", "obstacle_collision", "robot_collision
 
 def _autoreset_mode(value: str | AutoresetMode) -> AutoresetMode:
     """Gymnasium's AutoresetMode from itself, its value ("NextStep") or a snake-case name ("next_step")."""
-    modes = {AutoresetMode.NEXT_STEP: ("next_step", "NextStep"), AutoresetMode.SAME_STEP: ("same_step", "SameStep")}
+    modes = {
+        AutoresetMode.NEXT_STEP: ("next_step", "NextStep"), AutoresetMode.SAME_STEP: ("same_step", "SameStep"),
+        AutoresetMode.DISABLED: ("disabled", "Disabled"),
+    }
     for mode, names in modes.items():
         if value is mode or value in names:
             return mode
-    raise OptionError(f"autoreset_mode={value!r}: use 'next_step' or 'same_step' (gymnasium.vector.AutoresetMode)")
+    raise OptionError(f"autoreset_mode={value!r}: use 'next_step', 'same_step' or 'disabled' (gymnasium.vector.AutoresetMode)")
 
 
 class WeldVectorEnv(gymnasium.vector.VectorEnv):
@@ -77,6 +84,8 @@ class WeldVectorEnv(gymnasium.vector.VectorEnv):
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         config = TaskConfig.from_options(**task_options)
         self.config = config
+        self.scene_arg, self.task_options = scene, dict(task_options)
+        """What the env was built from (for another env of the same cell: :func:`weldcell.rollout.vector_env_like`)."""
         self.num_envs = B = int(num_envs)
         first, layout = first_scene(scene, seed)
         rngs = [np.random.RandomState(None if seed is None else (int(seed) + b) % 2**32) for b in range(B)]
@@ -115,15 +124,31 @@ class WeldVectorEnv(gymnasium.vector.VectorEnv):
         return {**values, **{f"_{k}": mask for k in _INFO_KEYS}}
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
-        """Reset every sub-environment; ``seed`` s seeds sub-environment b with s + b (or a list, one each)."""
+        """Reset every sub-environment (or those of ``options["reset_mask"]``).
+
+        ``seed`` s seeds sub-environment b with s + b; a list gives one seed per
+        sub-environment (per masked one with a reset mask), None keeps each
+        sub-environment's random stream going.
+        """
+        B = self.num_envs
+        mask = np.ones(B, bool)
+        if options and "reset_mask" in options:
+            mask = np.asarray(options["reset_mask"])
+            if mask.shape != (B,) or mask.dtype != bool:
+                raise OptionError(f"reset(options={{'reset_mask': ...}}): give a ({B},) bool array")
+        cells = np.flatnonzero(mask)
         if seed is not None:
-            seeds = list(seed) if isinstance(seed, (list, tuple, np.ndarray)) else [int(seed) + b for b in range(self.num_envs)]
-            if len(seeds) != self.num_envs:
-                raise OptionError(f"reset(seed=...): {len(seeds)} seeds for {self.num_envs} sub-environments")
-            for rng, s in zip(self.cells.rngs, seeds):
-                rng.seed(int(s) % 2**32)
-        self.cells.reset()
-        self._ended[:] = False
+            if isinstance(seed, (list, tuple, np.ndarray)):
+                seeds = list(seed)
+            else:
+                seeds = [int(seed) + b for b in cells.tolist()]
+            if len(seeds) != len(cells):
+                raise OptionError(f"reset(seed=...): {len(seeds)} seeds for {len(cells)} sub-environments to reset")
+            for b, s in zip(cells.tolist(), seeds):
+                if s is not None:
+                    self.cells.rngs[b].seed(int(s) % 2**32)
+        self.cells.reset(cells)
+        self._ended[cells] = False
         self._started = True
         self._obs = self.cells.observe()
         return self._obs.copy(), self._infos()

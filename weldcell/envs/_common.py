@@ -22,7 +22,7 @@ from weldcell.task import load
 _PHYSICS_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 """Everything mj_step reads: time, qpos, qvel, act, warm start, ctrl and applied forces."""
 
-_REBUILT = ("environment", "physics", "task", "_renderer")
+_REBUILT = ("environment", "physics", "task", "_renderer", "_rollout_env")
 """Adapter fields that are built again on unpickling instead of being copied."""
 
 
