@@ -3,7 +3,10 @@
 The Policy protocol of ``weldcell.policies``: ``reset(env)`` once per episode
 with the PettingZoo env, then ``act(observations) -> actions`` per step, both
 keyed by agent name. That lets ``weldcell.evaluation`` and ``weldcell render``
-run a trained policy and the scripted ones through the same code.
+run a trained policy and the scripted ones through the same code. With
+``act_batch`` the rollout loop (``weldcell.rollout``) acts for every cell of a
+batch in one forward pass (equal to ``act`` up to float32 rounding: a batched
+matmul may use other BLAS kernels than a one-row one).
 """
 
 from __future__ import annotations
@@ -63,6 +66,13 @@ class MADDPGPolicy:
         o = torch.as_tensor(obs, device=self.device).unsqueeze(1)
         actions = self.actors(o).squeeze(1).cpu().numpy().astype(np.float32)
         return {name: actions[i] for i, name in enumerate(self._order) if name in observations}
+
+
+    @torch.no_grad()
+    def act_batch(self, observations: np.ndarray) -> np.ndarray:
+        """(B, n, obs_dim) observations of B cells -> (B, n, 2) actions, one forward pass (weldcell.rollout)."""
+        o = torch.as_tensor(np.ascontiguousarray(np.swapaxes(observations, 0, 1), np.float32), device=self.device)  # (n, B, d)
+        return np.swapaxes(self.actors(o).cpu().numpy(), 0, 1)
 
 
 def policy_from_payload(payload: dict[str, Any], device: torch.device | str = "cpu", source: str = "") -> MADDPGPolicy:

@@ -53,3 +53,28 @@ def test_contacts_path_and_returns_are_counted_from_the_steps():
 def test_the_loop_needs_an_env_without_autoreset():
     with pytest.raises(OptionError, match="disabled"):
         run_episodes(weldcell.vector_env("paper", num_envs=1), GreedyPolicy(), [0])
+
+
+def test_a_trained_policy_acts_for_the_whole_batch_in_one_call_as_it_would_per_cell():
+    import torch
+
+    from agents.networks import Actors
+    from agents.policy import MADDPGPolicy
+
+    torch.manual_seed(0)
+    venv = weldcell.vector_env("paper", num_envs=3, seed=0, start_jitter_m=0.05)
+    obs, _ = venv.reset(seed=0)
+    agents = [r.name for r in venv.scenes[0].robots]
+    policy = MADDPGPolicy(Actors(3, venv.obs_size, 2, (64, 64)), agents, venv.obs_size)
+    batch = policy.act_batch(obs)
+    assert batch.shape == (3, 3, 2)
+    for b in range(3):
+        one = policy.act(dict(zip(agents, obs[b])))
+        np.testing.assert_allclose(batch[b], np.stack([one[a] for a in agents]), atol=1e-6)
+    # Through the rollout loop, batched or not: the same episodes, up to the float32 rounding of a batched
+    # matmul against a one-row one (BLAS picks other kernels), which the 40 steps carry but do not grow.
+    env = weldcell.parallel_env("paper", start_jitter_m=0.05, time_limit_steps=40)
+    for a, b in zip(evaluate(env, policy, 3, num_envs=3).episodes, evaluate(env, policy, 3).episodes):
+        assert (a.seed, a.steps, a.completed, a.arcs_welded) == (b.seed, b.steps, b.completed, b.arcs_welded)
+        np.testing.assert_allclose(a.returns, b.returns, rtol=1e-4)
+        np.testing.assert_allclose(a.path_length_m, b.path_length_m, rtol=1e-4)
