@@ -48,6 +48,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--scene", default=None, help="scene name or MJCF file (default: the checkpoint's, else paper)")
     parser.add_argument("--episodes", type=int, default=100, metavar="N", help="evaluation episodes (default: 100)")
     parser.add_argument("--seed", type=seed_type, default=0, help="episode k resets with seed SEED+k (default: 0)")
+    parser.add_argument(
+        "--num-envs", type=int, default=1, metavar="B",
+        help="cells that run the episodes side by side (weldcell.vector_env; each seed's episode is the same; default: 1)",
+    )
     parser.add_argument("--out", type=Path, default=None, metavar="FILE", help="JSON output (default: beside the checkpoint, or runs/eval/)")
     parser.add_argument("--device", default="auto", help="torch device for a checkpoint: auto, cpu, cuda (default: auto)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -89,6 +93,7 @@ def run_evaluation(
     record_trajectories: bool = False,
     planner_ratios: bool = False,
     ratio_max_arcs: int = RATIO_MAX_ARCS,
+    num_envs: int = 1,
 ):
     """Evaluate a checkpoint or a scripted policy; returns the :class:`weldcell.evaluation.Evaluation`."""
     import weldcell
@@ -96,6 +101,8 @@ def run_evaluation(
 
     if episodes < 1:
         raise OptionError(f"--episodes {episodes}: evaluate at least 1 episode")
+    if num_envs < 1:
+        raise OptionError(f"--num-envs {num_envs}: run at least 1 cell")
     agent, label, task, default_scene = load_any_policy(checkpoint, policy, device, seed)
     task.update(task_overrides or {})
     scene = scene or default_scene
@@ -113,6 +120,7 @@ def run_evaluation(
             on_episode=lambda _: bar.update(1),
             planner_ratios=planner_ratios,
             ratio_max_arcs=ratio_max_arcs,
+            num_envs=min(num_envs, episodes),
         )
     evaluation.scene = scene
     return evaluation
@@ -148,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
             not args.no_progress,
             planner_ratios=not args.no_ratios,
             ratio_max_arcs=args.ratio_max_arcs,
+            num_envs=args.num_envs,
         )
         evaluations.append(evaluation)
         print(f"policy {evaluation.policy} on {evaluation.scene}")
