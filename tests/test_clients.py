@@ -188,14 +188,14 @@ def test_bench_mpe2_peer_imports_and_a_broken_import_says_why(monkeypatch):
     import sys
     import types
 
-    from weldcell import bench
+    from weldcell.benchmarks import peers
 
-    case = bench.mpe_case(seed=0)
+    case = peers.mpe_case(seed=0)
     assert not isinstance(case, str), case  # the bench extra's mpe2 has simple_spread_v4
     old = types.ModuleType("mpe2")
     old.__version__ = "1.0.0"
     monkeypatch.setitem(sys.modules, "mpe2", old)
     monkeypatch.delitem(sys.modules, "mpe2.simple_spread_v4")  # else `from mpe2 import` finds the real one
-    message = bench.mpe_case(seed=0)
-    assert "importing mpe2 (1.0.0) failed: ImportError: cannot import name 'simple_spread_v4'" in message
+    message = peers.mpe_case(seed=0)
+    assert "mpe2 1.0.0 failed to import: ImportError: cannot import name 'simple_spread_v4'" in message
     assert "not installed" not in message

@@ -1,4 +1,4 @@
-"""Scale check of the reference planner: planning time per scene size, heuristic gap, and the planner policy.
+"""``weldcell bench planner``: planning time per scene size, the heuristic's gap, and the planner policy.
 
 :func:`planning_benchmark` plans generated cells of growing size (seeds
 0..k-1 per size) with the exact assignment and with the heuristic, and rolls
@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from weldcell.planning.plan import PlanConfig, plan_scene
+from weldcell.rollout import EpisodeResult, run_episodes
 
 DEFAULT_SIZES: tuple[tuple[int, int, int], ...] = ((2, 2, 1), (3, 4, 2), (4, 6, 3), (4, 8, 4), (5, 10, 4), (6, 12, 5))
 """(robots, arcs, obstacles) of the cells measured, from 2 robots and 2 arcs up to 6 robots and 12 arcs."""
@@ -43,23 +44,17 @@ class SizeResult:
     """Mean of (simulated makespan steps / planned makespan steps) over completed rollouts."""
 
 
-def _rollout(scene) -> tuple[bool, bool, int]:
+def _rollout(scene) -> EpisodeResult:
+    """The planner policy's episode in ``scene`` (reset seed 0), through the one rollout loop."""
     import weldcell
     from weldcell.planning.tracking import PlannerPolicy
 
-    env = weldcell.parallel_env(scene)
-    obs, _ = env.reset(seed=0)
-    policy = PlannerPolicy()
-    policy.reset(env)
-    contact = False
-    steps = 0
-    terminated = False
-    while env.agents:
-        obs, _, terms, _, infos = env.step(policy.act(obs))
-        steps += 1
-        contact |= any(i["obstacle_collision"] or i["robot_collision"] for i in infos.values())
-        terminated = any(terms.values())
-    return terminated, contact, steps
+    env = weldcell.vector_env(scene, num_envs=1, autoreset_mode="disabled")
+    try:
+        (episode,) = run_episodes(env, PlannerPolicy(), [0])
+    finally:
+        env.close()
+    return episode
 
 
 def planning_benchmark(
@@ -82,11 +77,11 @@ def planning_benchmark(
             heur_t.append(time.perf_counter() - t0)
             gaps.append(heuristic.makespan_s / exact.makespan_s - 1.0)
             if rollouts:
-                completed, contact, steps = _rollout(scene)
-                done.append(completed)
-                contacts.append(contact)
-                if completed:
-                    over.append(steps / exact.makespan_steps)
+                episode = _rollout(scene)
+                done.append(episode.completed)
+                contacts.append(episode.obstacle_collision or episode.robot_collision)
+                if episode.completed:
+                    over.append(episode.steps / exact.makespan_steps)
         results.append(
             SizeResult(
                 n, m, k, seeds,
@@ -101,8 +96,13 @@ def planning_benchmark(
     return results
 
 
+def _or_none(value: float, fmt: str, unit: str = "") -> str:
+    """``value`` formatted, or "-" where it was not measured (NaN: no rollouts, or none completed)."""
+    return "-" if np.isnan(value) else format(value, fmt) + unit
+
+
 def markdown_table(results: list[SizeResult]) -> str:
-    """The results as a Markdown table."""
+    """The results as a Markdown table ("-" where the rollouts were not run)."""
     lines = [
         "| robots x arcs (obstacles) | exact plan (ms) | heuristic plan (ms) | heuristic makespan gap | "
         "planner policy: all welded | any contact | sim steps / planned steps |",
@@ -111,6 +111,7 @@ def markdown_table(results: list[SizeResult]) -> str:
     for r in results:
         lines.append(
             f"| {r.robots} x {r.arcs} ({r.obstacles}) | {r.exact_ms:.1f} | {r.heuristic_ms:.1f} | "
-            f"{100 * r.heuristic_gap:.1f}% | {100 * r.completion:.0f}% | {100 * r.collisions:.0f}% | {r.steps_over_plan:.3f} |"
+            f"{100 * r.heuristic_gap:.1f}% | {_or_none(100 * r.completion, '.0f', '%')} | "
+            f"{_or_none(100 * r.collisions, '.0f', '%')} | {_or_none(r.steps_over_plan, '.3f')} |"
         )
     return "\n".join(lines)
