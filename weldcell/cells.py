@@ -173,6 +173,11 @@ class WeldCells:
         """(B, n) the arc each robot started welding in the last step, -1 for none."""
         self.steps = np.zeros(B, np.int64)
         """(B,) control steps since each cell's reset."""
+        self.is_welding = np.zeros((B, n), bool)
+        """(B, n) robot i is welding (sa(i, t) of eq. 4), after the last step."""
+        self.terminated = np.zeros(B, bool)
+        """(B,) every arc of the cell is welded (a real terminal state)."""
+        self._weld_changed = True  # someone started or finished welding (or a cell reset) since it was last read
         self.proximity = self.observer.proximity(self.positions, self.velocities)
         self._start: np.ndarray | None = None
 
@@ -212,6 +217,9 @@ class WeldCells:
         self.finished_arc = fresh(self.finished_arc, welding.FREE)
         self.captured_arc = fresh(self.captured_arc, welding.FREE)
         self.steps = fresh(self.steps, 0)
+        self.is_welding = fresh(self.is_welding, False)
+        self.terminated = fresh(self.terminated, False)
+        self._weld_changed = True
         self.proximity = self.observer.proximity(self.positions, self.velocities)
         self._clock = time.perf_counter()
 
@@ -255,12 +263,12 @@ class WeldCells:
         if self.time_stages:
             self._clock = time.perf_counter()
         u = np.minimum(np.maximum(forces, -1.0), 1.0)  # np.clip, without its Python-level overhead
-        is_welding = self.state.robot_arc != welding.FREE
         # Welding robots move along the seam on their own (assumption 1): their actions are ignored,
         # and they are heavy, so nobody drives through them.
-        u[is_welding] = 0.0
+        u[self.is_welding] = 0.0
         self.physics.set_forces(u)
-        self.physics.set_welding(is_welding)
+        if self._weld_changed:
+            self.physics.set_welding(self.is_welding)
         self._find_close_pairs()
         self._mark("actions")
 
@@ -288,7 +296,9 @@ class WeldCells:
         positions = physics.robot_positions()
         self.finished_arc = finished = welding.advance(state, g, cfg.control_timestep_s, cfg.weld_speed_mps)
         cell, robot = np.nonzero(finished != welding.FREE)
-        if cell.size:
+        finished_any = bool(cell.size)
+        if finished_any:
+            self.terminated = (state.arc_status == welding.WELDED).all(axis=1)
             # Free again, standing still at the end point.
             positions[cell, robot] = g.ends[cell, finished[cell, robot]]
             physics.set_robot_state(cell, robot, positions[cell, robot], np.zeros((cell.size, 2)))
@@ -302,7 +312,11 @@ class WeldCells:
                 # Any other pair stays farther than the capture radius all step, as its end distance says.
                 d_start[cell, robot, arc] = welding.path_distances(path[cell, :, robot], g.starts[cell, arc])
         self.captured_arc = welding.capture(state, d_start, cfg.capture_radius_m)
-        cell, robot = np.nonzero(state.robot_arc != welding.FREE)
+        is_welding = state.robot_arc != welding.FREE
+        # The welding flags and arc status the observations and masses depend on change only with an event.
+        self._weld_changed = finished_any or bool((is_welding != self.is_welding).any())
+        self.is_welding = is_welding
+        cell, robot = np.nonzero(is_welding)
         if cell.size:
             # Welders ride their seam exactly: snap to the point given by progress, at weld speed.
             arc = state.robot_arc[cell, robot]
@@ -335,7 +349,6 @@ class WeldCells:
                 delta = sub[cell, :, robot] - sub[cell, :, self.others[robot, slot]]
                 hit = rewards.touching(np.hypot(delta[..., 0], delta[..., 1]), self._robot_contact[cell, robot, slot, None]).any(axis=1)
                 self.robot_hit[cell[hit], robot[hit]] = True
-        is_welding = state.robot_arc != welding.FREE
         r_w = rewards.welding_reward(is_welding)
         claimable = welding.claimable(state)
         r_d = rewards.distance_reward(prox.d_start, is_welding, claimable)
@@ -354,14 +367,9 @@ class WeldCells:
 
     def observe(self) -> np.ndarray:
         """(B, n, obs_dim) float32 local observations (a new array)."""
-        obs = self.observer(self.state, self.proximity)
+        obs = self.observer(self.state, self.proximity, self._weld_changed)
         self._mark("observations")
         return obs
-
-    @property
-    def terminated(self) -> np.ndarray:
-        """(B,) every arc of the cell is welded (a real terminal state)."""
-        return (self.state.arc_status == welding.WELDED).all(axis=1)
 
     def snapshot(self, b: int) -> CellSnapshot:
         """A read-only copy of cell ``b`` as it is now, for scripted policies (they never read the task itself)."""
@@ -417,5 +425,8 @@ class WeldCells:
         self.rngs[b].set_state(saved["rng"])
         for name in self._CELL_FIELDS:
             getattr(self, name)[b] = saved[name]
-        self.physics.set_welding(self.state.robot_arc != welding.FREE)
+        self.is_welding = self.state.robot_arc != welding.FREE
+        self.terminated = (self.state.arc_status == welding.WELDED).all(axis=1)
+        self.physics.set_welding(self.is_welding)
+        self._weld_changed = True
         self.proximity = self.observer.proximity(self.positions, self.velocities)

@@ -132,23 +132,28 @@ class LocalObserver:
         """For (B, n, 2) positions and velocities."""
         return Proximity(positions, velocities, self._fixed_targets, self.others, self.m)
 
-    def __call__(self, state: WeldState, prox: Proximity) -> np.ndarray:
-        """The (B, n, obs_dim) float32 observations for weld ``state`` (B cells) and robot ``prox``imity."""
+    def __call__(self, state: WeldState, prox: Proximity, state_changed: bool = True) -> np.ndarray:
+        """The (B, n, obs_dim) float32 observations for weld ``state`` (B cells) and robot ``prox``imity.
+
+        ``state_changed`` False says no robot started or finished welding since the last call, so the
+        welding flags and the arcs' status flags written then are still right (they are kept).
+        """
         B, n, m = self.B, self.n, self.m
         welding = state.robot_arc != FREE
         me = self._self
         me[..., 0:4] = prox.state
-        me[..., 4] = welding
         me[..., 5] = np.where(welding, state.arc_progress[self._cell_index, state.robot_arc], 0.0)
 
         # Arcs: endpoints relative to each robot, and status as three flags.
         arcs = self._arcs
         arcs[..., 0:4] = prox.rel_fixed[:, :, : 2 * m].reshape(B, n, m, 4)
-        arcs[..., 4] = (state.arc_status == WELDED)[:, None, :]
-        in_progress = (state.arc_status == IN_PROGRESS)[:, None, :]
-        mine = in_progress & (state.arc_robot[:, None, :] == self._robot_index)
-        arcs[..., 5] = in_progress ^ mine
-        arcs[..., 6] = mine
+        if state_changed:
+            me[..., 4] = welding
+            arcs[..., 4] = (state.arc_status == WELDED)[:, None, :]
+            in_progress = (state.arc_status == IN_PROGRESS)[:, None, :]
+            mine = in_progress & (state.arc_robot[:, None, :] == self._robot_index)
+            arcs[..., 5] = in_progress ^ mine
+            arcs[..., 6] = mine
 
         # Neighbours in fixed slots, masked beyond the sensing radius (visible flag 0, zeros).
         if n > 1:

@@ -161,7 +161,7 @@ class WeldVectorEnv(gymnasium.vector.VectorEnv):
         cells = self.cells
         restart = np.flatnonzero(self._ended) if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.zeros(0, np.int64)
         cells.step(forces)
-        terminated = cells.terminated
+        terminated = cells.terminated.copy()
         truncated = (cells.steps >= self._time_limit) & ~terminated
         rewards = cells.rewards.copy()
         if restart.size:
