@@ -31,6 +31,11 @@ def validate_forces(action, shapes: Sequence[tuple[int, ...]], what: str = "acti
     Returns:
         A new float64 array with the shape the user gave (one of ``shapes``), finite, not clipped.
     """
+    if type(action) is np.ndarray and action.dtype.kind == "f" and action.shape in shapes:
+        # The common case, checked in a few calls: a float array of a documented shape.
+        forces = action.astype(np.float64)
+        if np.isfinite(forces).all():
+            return forces
     expected = " or ".join(str(s) for s in shapes)
     hint = f"expected real numbers of shape {expected}: one (ux, uy) force per robot, in [-1, 1]"
     if isinstance(action, (str, bytes, dict)) or action is None:

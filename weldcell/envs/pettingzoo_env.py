@@ -88,14 +88,23 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
                 f"actions is a {type(actions).__name__}; expected a dict {{agent: (2,) force}} for {', '.join(self.agents)}"
             )
         forces = self._forces
-        for agent, action in actions.items():
-            i = self._index.get(agent)
-            if i is None:
-                raise ActionError(f"action for unknown agent {agent!r}; the agents are {', '.join(self.possible_agents)}")
-            forces[i] = validate_forces(action, [(2,)], what=f"action for {agent}")
-        if len(actions) != self.n_robots:
-            missing = [a for a in self.agents if a not in actions]
-            raise ActionError(f"no action for {', '.join(missing)}; give every live agent a (2,) force")
+        if len(actions) == self.n_robots and all(
+            type(a) is np.ndarray and a.shape == (2,) and a.dtype.kind == "f" for a in actions.values()
+        ) and actions.keys() == self._index.keys():
+            # The common case: one float (2,) array per agent; one finiteness check for all of them.
+            for agent, action in actions.items():
+                forces[self._index[agent]] = action
+            if not np.isfinite(forces).all():
+                forces[:] = [validate_forces(actions[a], [(2,)], what=f"action for {a}") for a in self.possible_agents]
+        else:
+            for agent, action in actions.items():
+                i = self._index.get(agent)
+                if i is None:
+                    raise ActionError(f"action for unknown agent {agent!r}; the agents are {', '.join(self.possible_agents)}")
+                forces[i] = validate_forces(action, [(2,)], what=f"action for {agent}")
+            if len(actions) != self.n_robots:
+                missing = [a for a in self.agents if a not in actions]
+                raise ActionError(f"no action for {', '.join(missing)}; give every live agent a (2,) force")
         timestep = self.environment.step(forces)
         self._local = timestep.observation["local"]
         self._record_trails()
