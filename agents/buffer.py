@@ -77,15 +77,34 @@ class ReplayBuffer:
         truncated: bool,
     ) -> None:
         """Store one joint transition; arrays are (N, obs_dim), (N, act_dim), (N,), (N, obs_dim)."""
-        i = self.position
-        self.obs[i] = obs
-        self.actions[i] = actions
-        self.rewards[i] = rewards
-        self.next_obs[i] = next_obs
-        self.terminated[i] = float(terminated)
-        self.truncated[i] = float(truncated)
-        self.position = (i + 1) % self.capacity
-        self.size = min(self.size + 1, self.capacity)
+        self.add_batch(obs[None], actions[None], np.asarray(rewards)[None], next_obs[None], np.array([terminated]), np.array([truncated]))
+
+    def add_batch(
+        self,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_obs: np.ndarray,
+        terminated: np.ndarray,
+        truncated: np.ndarray,
+    ) -> None:
+        """Store K joint transitions in order: (K, N, obs_dim), (K, N, act_dim), (K, N), (K, N, obs_dim), (K,), (K,).
+
+        One fancy-indexed write per field; rows wrap around the ring, and of more
+        than ``capacity`` rows only the last ``capacity`` stay (as K single adds would leave it).
+        """
+        k = len(obs)
+        fields = (obs, actions, rewards, next_obs, terminated, truncated)
+        shapes = (self.obs.shape[1:], self.actions.shape[1:], self.rewards.shape[1:], self.next_obs.shape[1:], (), ())
+        for name, values, shape in zip(self._FIELDS, fields, shapes):
+            if np.shape(values) != (k, *shape):
+                raise ValueError(f"replay buffer add_batch: {name} has shape {np.shape(values)}, expected {(k, *shape)}")
+        skip = max(0, k - self.capacity)  # rows a full lap would overwrite at once
+        idx = (self.position + skip + np.arange(k - skip)) % self.capacity
+        for name, values in zip(self._FIELDS, fields):
+            getattr(self, name)[idx] = values[skip:]
+        self.position = (self.position + k) % self.capacity
+        self.size = min(self.size + k, self.capacity)
 
     def sample_indices(self, batch_size: int) -> np.ndarray:
         """Row indices drawn uniformly (with replacement) from the stored transitions."""

@@ -58,7 +58,7 @@ class TrainConfig:
     batch_size: int = 1024
     """Minibatch size S of each update (Algorithm 1, line 11)."""
     update_every_steps: int = 100
-    """Environment steps (of all robots together) between two rounds of updates."""
+    """Transitions collected (one per cell and control step, all robots together) between two rounds of updates."""
     updates_per_round: int = 1
     """Gradient updates per agent done in each round."""
     sample_per_agent: bool = True
@@ -98,6 +98,18 @@ class TrainConfig:
     warmup_random_actions: bool = False
     """During warm-up act uniformly at random instead of with the (untrained) actor plus noise."""
 
+    # --- collection ---
+    # Measured (2 shared cores) on the learning-test cell, tests/test_learning.py's config with an
+    # evaluation every 16 episodes for every B, seeds 0-4: B = 16 collects 1.6x the transitions per
+    # second of B = 1 (646 vs 399 st/s, training only), but its warm-up rounds up to a whole round
+    # and each episode acts with a policy up to a round behind, so it solved (>= 80 % completion)
+    # no sooner, 4.9-6.8 s of training against 4.5-7.5 s, and less reliably: best checkpoint
+    # 100 % in 3 of 5 seeds (95 %, 0 %), final 100/95/100/25/0 %; B = 1 had 100 % best and final in
+    # all 5 (B = 4, seeds 0-2: 7.6-14.0 s, final 100/25/100 %). With `fast` on paper the updates
+    # take 88 % of a B = 1 run, so batching the collection can save at most the other 12 %. Hence 1.
+    num_envs: int = 1
+    """Cells B stepped side by side (weldcell.vector_env), one batched actor call per step, episodes in rounds of B; B = 16 collects 1.6x faster than 1 but learned no sooner (figures in agents/config.py)."""
+
     # --- replay ---
     buffer_size: int = 100_000
     """Capacity of the replay buffer D, in joint transitions (oldest are overwritten)."""
@@ -134,6 +146,7 @@ class TrainConfig:
             "tau": (0.0 < self.tau <= 1.0, "a number in (0, 1]"),
             "batch_size": (self.batch_size >= 1, "a whole number >= 1"),
             "update_every_steps": (self.update_every_steps >= 1, "a whole number >= 1"),
+            "num_envs": (self.num_envs >= 1, "a whole number >= 1 (1 steps one cell at a time)"),
             "updates_per_round": (self.updates_per_round >= 1, "a whole number >= 1"),
             "policy_delay": (self.policy_delay >= 1, "a whole number >= 1"),
             "buffer_size": (self.buffer_size >= self.batch_size, f"at least --batch-size ({self.batch_size})"),

@@ -11,6 +11,18 @@ A run folder holds everything about one training run::
     RUN_DIR/checkpoints/buffer.npz  the replay buffer beside latest.pt (save_buffer)
     RUN_DIR/train.lock              held (fcntl.flock) by the trainer using the folder
 
+Experience comes from B = ``num_envs`` cells of :func:`weldcell.vector_env`,
+in rounds: a round starts episodes k .. k+B-1 together (episode k's start
+jitter is seeded by (seed, k), whatever B), steps every cell with one batched
+actor call per control step, stores only the live cells' transitions (a cell
+that ended waits for the round's last one, and the steps it is still stepped
+meanwhile are never stored) and schedules updates by transitions
+collected, so the replay ratio does not depend on B; updates start with the
+first round that starts after the warm-up episodes. Rounds are the unit of
+commit: rows, evaluations and checkpoints come at a round's end, an evaluation
+or checkpoint when its multiple of episodes fell in the round. With B = 1 a
+round is one episode, exactly as before the batched env.
+
 A run folder survives crashes (SIGKILL, power loss), SIGINT and SIGTERM:
 
 - Every file is written atomically (:func:`agents.checkpoint.atomic_write`:
@@ -23,7 +35,7 @@ A run folder survives crashes (SIGKILL, power loss), SIGINT and SIGTERM:
   whose generation the checkpoint names, and *refuses* (CheckpointError, with
   the fix) a buffer that is damaged or belongs to another checkpoint; a
   deleted buffer is a loud fallback to an empty one.
-- Ctrl-C (SIGINT) and SIGTERM stop the same way: an unfinished episode is
+- Ctrl-C (SIGINT) and SIGTERM stop the same way: an unfinished round of episodes is
   rolled back to its start (buffer rows, step counters, networks, optimisers,
   RNGs), an unfinished evaluation is redone on resume, then ``latest.pt`` is
   saved; ``weldcell train`` exits 130 for both. So ``--resume`` after an
@@ -81,7 +93,10 @@ class TrainResult:
     episodes: int
     """Episodes completed in total (including those before a resume)."""
     env_steps: int
+    """Transitions collected in total: control steps of all cells together."""
     updates: int
+    num_envs: int
+    """Cells B stepped side by side."""
     interrupted: bool
     best_checkpoint: Path | None
     latest_checkpoint: Path
@@ -217,13 +232,13 @@ class RunLock:
 
 
 @dataclass
-class _EpisodeMark:
-    """The trainer's state at an episode's start, to roll back an episode cut short."""
+class _RoundMark:
+    """The trainer's state at a round's start, to roll back a round cut short."""
 
     buffer: Any
     env_steps: int
     learner: dict[str, Any] | None
-    """A deep copy of the learner's state; None when the episode cannot update (warm-up)."""
+    """A deep copy of the learner's state; None when the round cannot update (warm-up)."""
     updates: int
     noise_rng: dict[str, Any]
     torch_rng: torch.Tensor
@@ -248,7 +263,7 @@ def _link_or_copy(source: Path, target: Path) -> None:
 
 
 class Trainer:
-    """MADDPG on the PettingZoo welding env, writing a run folder."""
+    """MADDPG on B welding cells (``weldcell.vector_env``), writing a run folder."""
 
     def __init__(
         self,
@@ -283,12 +298,17 @@ class Trainer:
             "clearance_margin_m": max(options["clearance_margin_m"], config.train_clearance_margin_m),
             "idle_motion_penalty": max(options["idle_motion_penalty"], config.train_idle_motion_penalty),
         }
-        self.env = weldcell.parallel_env(self.scene, **train_options)
+        self.num_envs = config.num_envs
+        # No autoreset: every episode of a round is reset with its own seed, as in weldcell.rollout.
+        self.env = weldcell.vector_env(self.scene, num_envs=self.num_envs, autoreset_mode="disabled", **train_options)
+        """The B training cells (``autoreset_mode="disabled"``)."""
         self.eval_env = weldcell.parallel_env(self.scene, **options)
-        self.agents = list(self.env.possible_agents)
+        self.agents = list(self.eval_env.possible_agents)
         n = len(self.agents)
-        self.obs_dim = int(np.prod(self.env.observation_space(self.agents[0]).shape))
-        self.act_dim = int(np.prod(self.env.action_space(self.agents[0]).shape))
+        self.obs_dim = int(np.prod(self.eval_env.observation_space(self.agents[0]).shape))
+        self.act_dim = int(np.prod(self.eval_env.action_space(self.agents[0]).shape))
+        if self.env.single_observation_space.shape != (n, self.obs_dim):
+            raise OptionError(f"{self.scene}: the training cells observe {self.env.single_observation_space.shape}, the evaluation env {(n, self.obs_dim)}")
         # Before anything large is allocated: a huge scene must fail here, in one line.
         self.memory_estimate_bytes = check_memory(config, n, self.obs_dim, self.act_dim, where=f"{self.scene}: ")
         self.lock = RunLock(self.run_dir)
@@ -602,67 +622,105 @@ class Trainer:
 
     # --- the loop (Algorithm 1) -------------------------------------------------
 
-    def run_episode(self) -> dict[str, Any]:
-        """One training episode: act with noise, store, update every few steps (lines 3-18).
+    def run_round(self, count: int) -> list[dict[str, Any]]:
+        """Episodes ``episode`` .. ``episode + count - 1`` side by side, one per cell (lines 3-18).
 
-        Returns the episode's metrics row; the caller counts the episode once the row is written.
+        Every cell starts its episode at once (``count`` <= B; the other cells idle)
+        and the round lasts until the last of them ends; a cell that ended waits
+        (it is still stepped, with the batch) and its transitions from then on are
+        not stored. Each batch step is one actor call for every cell and robot and
+        one push of the live cells' transitions, then the update rounds those
+        transitions made due (one per ``update_every_steps`` transitions, whatever B).
+        Updates run only in rounds that start after the warm-up.
+
+        Returns the episodes' metrics rows in episode order; the caller counts them once written.
         """
         cfg = self.config
-        episode = self.episode
-        self.noise.reset()  # line 2
-        observations, _ = self.env.reset(seed=_episode_seed(cfg.seed, episode))  # line 3
-        obs = np.stack([observations[a] for a in self.agents])
-        n = len(self.agents)
-        returns = np.zeros(n)
-        obstacle_steps = robot_steps = steps = 0
+        B, n = self.num_envs, len(self.agents)
+        episodes = self.episode + np.arange(B)
+        live = np.arange(B) < count  # cells whose episode still runs: only their transitions are real
+        updating = self.episode >= cfg.warmup_episodes
+        random_rows = (episodes < cfg.warmup_episodes) & cfg.warmup_random_actions
+        sigmas = np.array([self.noise.std(int(k)) for k in episodes])
+        self.noise.reset()  # line 2, for every episode of the round
+        obs, _ = self.env.reset(seed=[_episode_seed(cfg.seed, int(k)) for k in episodes])  # line 3
+        returns = np.zeros((B, n))
+        steps, obstacle_steps, robot_steps = (np.zeros(B, np.int64) for _ in range(3))
+        # Each cell's figures at its episode's last step.
+        arcs, all_welded, end_env_steps, end_updates, end_losses = (np.zeros(B, np.int64) for _ in range(5))
+        paths = np.zeros((B, n))
         losses: list[dict[str, float]] = []
-        warm = episode < cfg.warmup_episodes
-        infos: dict[str, Any] = {}
-        terminated = False
-        while self.env.agents:
-            if warm and cfg.warmup_random_actions:
-                actions = self.noise.rng.uniform(-1.0, 1.0, (n, self.act_dim)).astype(np.float32)
-            else:
-                actions = self.noise(self.learner.act(obs), episode)  # line 5: μ_i(o_i) + P_t
-            observations, rewards, terminations, truncations, infos = self.env.step(
-                {a: actions[i] for i, a in enumerate(self.agents)}
-            )  # lines 6-7
-            next_obs = np.stack([observations[a] for a in self.agents])
-            reward = np.array([rewards[a] for a in self.agents], np.float32)
-            terminated = any(terminations.values())
-            truncated = any(truncations.values()) and not terminated
-            self.buffer.add(obs, actions, reward, next_obs, terminated, truncated)  # line 8
+        while live.any():
+            actions = self._act(obs, sigmas, random_rows)  # line 5: μ_i(o_i) + P_t
+            next_obs, rewards, terminated, truncated, infos = self.env.step(actions)  # lines 6-7
+            reward = rewards.astype(np.float32)
+            self.buffer.add_batch(obs[live], actions[live], reward[live], next_obs[live], terminated[live], truncated[live])  # line 8
             obs = next_obs  # line 9
-            self.env_steps += 1
-            steps += 1
-            returns += reward
-            obstacle_steps += sum(infos[a]["obstacle_collision"] for a in self.agents)
-            robot_steps += sum(infos[a]["robot_collision"] for a in self.agents)
-            if not warm and len(self.buffer) >= cfg.batch_size and self.env_steps % cfg.update_every_steps == 0:
+            before = self.env_steps
+            self.env_steps += int(live.sum())
+            steps[live] += 1
+            returns[live] += reward[live]
+            obstacle_steps[live] += infos["obstacle_collision"][live].sum(axis=1)
+            robot_steps[live] += infos["robot_collision"][live].sum(axis=1)
+            due = self.env_steps // cfg.update_every_steps - before // cfg.update_every_steps
+            if updating and due and len(self.buffer) >= cfg.batch_size:
                 t0 = time.perf_counter()
-                for _ in range(cfg.updates_per_round):
+                for _ in range(due * cfg.updates_per_round):
                     losses.append(self.learner.update(self._sample()))  # lines 10-17
                 self._update_time += time.perf_counter() - t0
-        paths = [float(infos[a]["path_length_m"]) for a in self.agents]
-        return {
-            "episode": episode + 1,
-            "steps": steps,
-            "return_total": float(returns.sum()),
-            **{f"return_{a}": float(r) for a, r in zip(self.agents, returns)},
-            "arcs_welded": int(infos[self.agents[0]]["arcs_welded"]),
-            "all_welded": int(terminated),
-            "obstacle_collision": int(obstacle_steps > 0),
-            "obstacle_contact_steps": int(obstacle_steps),
-            "robot_collision": int(robot_steps > 0),
-            "robot_contact_steps": int(robot_steps),
-            "path_length_m_total": float(sum(paths)),
-            **{f"path_length_m_{a}": p for a, p in zip(self.agents, paths)},
-            "noise_std": self.noise.std(episode),
-            "env_steps": self.env_steps,
-            "updates": self.learner.updates,
-            "critic_loss": _mean_of(losses, "critic_loss"),
-            "actor_loss": _mean_of(losses, "actor_loss"),  # absent in updates skipped by policy_delay
-        }
+            ended = live & (terminated | truncated)
+            arcs[ended] = infos["arcs_welded"][ended]
+            all_welded[ended] = terminated[ended]
+            paths[ended] = infos["path_length_m"][ended]
+            end_env_steps[ended], end_updates[ended], end_losses[ended] = self.env_steps, self.learner.updates, len(losses)
+            live &= ~ended
+        return [
+            {
+                "episode": int(episodes[b]) + 1,
+                "steps": int(steps[b]),
+                "return_total": float(returns[b].sum()),
+                **{f"return_{a}": float(r) for a, r in zip(self.agents, returns[b])},
+                "arcs_welded": int(arcs[b]),
+                "all_welded": int(all_welded[b]),
+                "obstacle_collision": int(obstacle_steps[b] > 0),
+                "obstacle_contact_steps": int(obstacle_steps[b]),
+                "robot_collision": int(robot_steps[b] > 0),
+                "robot_contact_steps": int(robot_steps[b]),
+                "path_length_m_total": float(paths[b].sum()),
+                **{f"path_length_m_{a}": float(p) for a, p in zip(self.agents, paths[b])},
+                "noise_std": float(sigmas[b]),
+                "env_steps": int(end_env_steps[b]),
+                "updates": int(end_updates[b]),
+                # The updates made while this episode ran.
+                "critic_loss": _mean_of(losses[: end_losses[b]], "critic_loss"),
+                "actor_loss": _mean_of(losses[: end_losses[b]], "actor_loss"),  # absent in updates skipped by policy_delay
+            }
+            for b in range(count)
+        ]
+
+    def _act(self, obs: np.ndarray, sigmas: np.ndarray, random_rows: np.ndarray) -> np.ndarray:
+        """Line 5 for every cell: observations (B, N, obs_dim) -> actions (B, N, act_dim) in [-1, 1].
+
+        One actor call for the whole batch, then the noise of each cell's
+        episode (σ per cell); cells in ``random_rows`` act uniformly at random
+        (warm-up with ``warmup_random_actions``).
+        """
+        shape = (obs.shape[0], len(self.agents), self.act_dim)
+        actions = np.zeros(shape, np.float32)
+        if not random_rows.all():
+            with torch.no_grad():
+                # Robot i's actor takes the B cells' o_i as one batch: (N, B, obs_dim).
+                mu = self.learner.actors(torch.as_tensor(obs, device=self.device).transpose(0, 1))
+            mu = mu.transpose(0, 1).cpu().numpy()
+            if np.any(sigmas > 0.0):
+                # GaussianNoise.__call__ with one σ per cell: the same draws, the same clip.
+                actions = np.clip(mu + sigmas[:, None, None] * self.noise.sample(shape), -1.0, 1.0).astype(np.float32)
+            else:
+                actions = np.clip(mu, -1.0, 1.0)
+        if random_rows.any():
+            uniform = self.noise.rng.uniform(-1.0, 1.0, shape).astype(np.float32)
+            actions = np.where(random_rows[:, None, None], uniform, actions)
+        return actions
 
     def _sample(self):
         cfg = self.config
@@ -698,10 +756,10 @@ class Trainer:
             return {}
         return {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
 
-    def _mark_episode(self) -> _EpisodeMark:
+    def _mark_round(self, count: int) -> _RoundMark:
         warm = self.episode < self.config.warmup_episodes
-        return _EpisodeMark(
-            buffer=self.buffer.mark(self.task_config.time_limit_steps),
+        return _RoundMark(
+            buffer=self.buffer.mark(count * self.task_config.time_limit_steps),
             env_steps=self.env_steps,
             learner=None if warm else copy.deepcopy(self.learner.state_dict()),  # no update in warm-up
             updates=self.learner.updates,
@@ -709,8 +767,8 @@ class Trainer:
             torch_rng=torch.get_rng_state(),
         )
 
-    def _rollback_episode(self, mark: _EpisodeMark) -> None:
-        """Undo an episode cut short: its transitions, step counts, updates and random draws."""
+    def _rollback_round(self, mark: _RoundMark) -> None:
+        """Undo a round cut short: its transitions, step counts, updates and random draws."""
         self.buffer.rollback(mark.buffer)
         self.env_steps = mark.env_steps
         if mark.learner is not None:
@@ -738,7 +796,7 @@ class Trainer:
         """Train until ``episodes`` (default: the config's) have been completed in total.
 
         SIGINT and SIGTERM stop it cleanly (see the module docstring): the result
-        then has ``interrupted=True`` and ``latest.pt`` holds the last whole episode.
+        then has ``interrupted=True`` and ``latest.pt`` holds the last whole round of episodes.
         """
         from torch.utils.tensorboard import SummaryWriter
         from tqdm import tqdm
@@ -755,6 +813,10 @@ class Trainer:
             for sig, handler in previous_handlers.items():
                 signal.signal(sig, handler)
             self.close()
+
+    def _reached(self, every: int, round_start: int, total: int) -> bool:
+        """A multiple of ``every`` episodes fell in the round just committed (with B = 1: every ``every``), or the run is done."""
+        return self.episode // every > round_start // every or self.episode == total
 
     def _train(self, total: int, progress: bool, SummaryWriter: Any, tqdm: Any) -> TrainResult:
         cfg = self.config
@@ -776,36 +838,36 @@ class Trainer:
             if self.pending_eval:  # cut short by the interrupt that ended the previous session
                 self._evaluate_and_report(writer, bar)
             while self.episode < total:
-                t_ep = time.perf_counter()
-                mark = self._mark_episode()
+                t_round = time.perf_counter()
+                count = min(self.num_envs, total - self.episode)
+                mark = self._mark_round(count)
                 try:
                     with self._interruptible():
-                        row = self.run_episode()
+                        rows = self.run_round(count)
                 except KeyboardInterrupt:
-                    self._rollback_episode(mark)
+                    self._rollback_round(mark)
                     raise
-                # From here to the next region a signal only sets _stop_signal: the episode is committed whole.
-                elapsed = time.perf_counter() - t_ep
-                row["wall_s"] = round(time.perf_counter() - start_time, 3)
-                row["steps_per_s"] = round(row["steps"] / max(elapsed, 1e-9), 1)
-                self._append_csv("metrics.csv", self._metrics_fields(), row)
-                self.episode += 1
-                for key in ("return_total", "arcs_welded", "obstacle_contact_steps", "robot_contact_steps", "steps", "path_length_m_total", "noise_std"):
-                    writer.add_scalar(f"episode/{key}", row[key], self.episode)
-                for key in ("critic_loss", "actor_loss"):
-                    if row[key] != "":
-                        writer.add_scalar(f"loss/{key.removesuffix('_loss')}", row[key], self.episode)
-                bar.update(1)
+                # From here to the next region a signal only sets _stop_signal: the round is committed whole.
+                rate = sum(r["steps"] for r in rows) / max(time.perf_counter() - t_round, 1e-9)
+                start_episode = self.episode
+                for row in rows:
+                    row["wall_s"] = round(time.perf_counter() - start_time, 3)
+                    row["steps_per_s"] = round(rate, 1)  # of the round: every cell's transitions together
+                    self._append_csv("metrics.csv", self._metrics_fields(), row)
+                    self.episode += 1
+                    for key in ("return_total", "arcs_welded", "obstacle_contact_steps", "robot_contact_steps", "steps", "path_length_m_total", "noise_std"):
+                        writer.add_scalar(f"episode/{key}", row[key], self.episode)
+                    for key in ("critic_loss", "actor_loss"):
+                        if row[key] != "":
+                            writer.add_scalar(f"loss/{key.removesuffix('_loss')}", row[key], self.episode)
+                bar.update(len(rows))
                 bar.set_postfix_str(
-                    f"ret {row['return_total']:7.1f} arcs {row['arcs_welded']} "
-                    f"coll {row['obstacle_contact_steps']}/{row['robot_contact_steps']} {row['steps_per_s']:.0f} st/s"
+                    f"ret {np.mean([r['return_total'] for r in rows]):7.1f} arcs {np.mean([r['arcs_welded'] for r in rows]):.3g} "
+                    f"coll {sum(r['obstacle_contact_steps'] for r in rows)}/{sum(r['robot_contact_steps'] for r in rows)} {rate:.0f} st/s"
                 )
-                due_eval = cfg.eval_every_episodes > 0 and (
-                    self.episode % cfg.eval_every_episodes == 0 or self.episode == total
-                ) and self.episode > cfg.warmup_episodes
-                if due_eval:
+                if cfg.eval_every_episodes > 0 and self._reached(cfg.eval_every_episodes, start_episode, total) and self.episode > cfg.warmup_episodes:
                     self._evaluate_and_report(writer, bar)
-                if self.episode % cfg.checkpoint_every_episodes == 0 or self.episode == total:
+                if self._reached(cfg.checkpoint_every_episodes, start_episode, total):
                     self.save_latest()
                 if self._stop_signal is not None:
                     raise KeyboardInterrupt
@@ -829,6 +891,7 @@ class Trainer:
             episodes=self.episode,
             env_steps=self.env_steps,
             updates=self.learner.updates,
+            num_envs=self.num_envs,
             interrupted=interrupted,
             best_checkpoint=best if best.exists() else None,
             latest_checkpoint=latest,

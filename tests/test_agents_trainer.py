@@ -1,4 +1,4 @@
-"""Trainer: a fixed seed gives the same run; a resumed run is the uninterrupted run."""
+"""Trainer: a fixed seed gives the same run; a resumed run is the uninterrupted run; B cells store only real steps."""
 
 from __future__ import annotations
 
@@ -92,7 +92,76 @@ def test_a_new_run_refuses_an_existing_folder_and_resume_needs_one(tmp_path, sce
 def test_training_reward_shaping_reaches_only_the_training_env(tmp_path, scene):
     config = dataclasses.replace(TINY, train_clearance_margin_m=0.03, train_idle_motion_penalty=0.5)
     trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
-    assert trainer.env.task.config.clearance_margin_m == 0.03
-    assert trainer.env.task.config.idle_motion_penalty == 0.5
+    assert trainer.env.config.clearance_margin_m == 0.03
+    assert trainer.env.config.idle_motion_penalty == 0.5
     assert trainer.eval_env.task.config.clearance_margin_m == TASK.get("clearance_margin_m", 0.0)
     assert trainer.eval_env.task.config.idle_motion_penalty == TASK.get("idle_motion_penalty", 0.0)
+
+
+# --- B cells side by side (num_envs) ---------------------------------------------------------
+
+# Each robot starts about 0.08 m from the start of a short arc (capture radius 0.1 m, jitter 0.05 m):
+# some episodes weld both arcs within a few steps, others run to the 25-step limit, so the cells of
+# a round end at different steps and the ones that ended wait, still stepped, for the last one.
+NEAR_ARCS = [("1", (-0.5, -0.42), (-0.5, -0.36)), ("2", (0.5, -0.42), (0.5, -0.36))]
+NEAR_TASK = {**TASK, "capture_radius_m": 0.1}
+BATCHED = dataclasses.replace(TINY, num_envs=3, episodes=7)  # rounds of 3, 3 and 1 episodes
+
+
+@pytest.fixture
+def near_scene(write_scene):
+    return str(write_scene(cell_xml(TWO_ROBOTS, NEAR_ARCS)))
+
+
+def _interrupt_after_push(trainer: Trainer, round_start: int, push: int) -> None:
+    """Raise KeyboardInterrupt (as Ctrl-C does) right after push number ``push`` of the round starting at ``round_start``."""
+    real_add, pushes = trainer.buffer.add_batch, iter(range(1, 1 << 30))
+
+    def add_then_interrupt(*transitions):
+        real_add(*transitions)
+        if trainer.episode == round_start and next(pushes) == push:
+            raise KeyboardInterrupt
+
+    trainer.buffer.add_batch = add_then_interrupt
+
+
+def test_batched_cells_store_only_real_steps_and_count_every_episode(tmp_path, near_scene):
+    trainer = Trainer(BATCHED, near_scene, NEAR_TASK, tmp_path / "run", log=quiet)
+    result = trainer.train(progress=False)
+    rows = _rows(tmp_path / "run")
+    assert [int(r["episode"]) for r in rows] == list(range(1, 8)) and result.episodes == 7
+    steps = [int(r["steps"]) for r in rows]
+    assert len(set(steps[0:3])) > 1 and len(set(steps[3:6])) > 1, steps  # the cells of a round ended apart
+    assert any(r["all_welded"] == "1" for r in rows) and any(r["all_welded"] == "0" for r in rows)
+    # One stored transition per real step: none from a cell stepped on while it waits for its
+    # round to end, none from the two cells idle in the last round.
+    n = len(trainer.buffer)
+    assert n == result.env_steps == sum(steps)
+    assert trainer.buffer.terminated[:n].sum() + trainer.buffer.truncated[:n].sum() == 7  # one last step per episode
+    assert trainer.buffer.terminated[:n].sum() == sum(int(r["all_welded"]) for r in rows)
+    # Updates are scheduled by transitions (one per update_every_steps), from the first round after
+    # the warm-up episode: the replay ratio of one cell.
+    first_round = sum(steps[0:3])
+    assert result.updates == sum(steps) // TINY.update_every_steps - first_round // TINY.update_every_steps
+    assert [r["updates"] for r in rows[0:3]] == ["0", "0", "0"]
+    # The noise schedule is per episode, whatever cell ran it.
+    assert [float(r["noise_std"]) for r in rows] == [trainer.noise.std(k) for k in range(7)]
+
+
+def test_batched_cells_resume_and_roll_back_a_round_like_one_cell(tmp_path, near_scene):
+    straight = Trainer(BATCHED, near_scene, NEAR_TASK, tmp_path / "straight", log=quiet).train(progress=False)
+    assert straight.updates > 0
+
+    Trainer(BATCHED, near_scene, NEAR_TASK, tmp_path / "resumed", log=quiet).train(episodes=3, progress=False)
+    resumed = Trainer(BATCHED, near_scene, NEAR_TASK, tmp_path / "resumed", resume=True, log=quiet)
+    assert resumed.episode == 3 and resumed.buffer_restored
+    resumed.train(progress=False)
+    assert _rows(tmp_path / "resumed") == _rows(tmp_path / "straight")
+
+    cut = Trainer(BATCHED, near_scene, NEAR_TASK, tmp_path / "cut", log=quiet)
+    _interrupt_after_push(cut, round_start=3, push=8)  # in the second round, after updates and some ends
+    result = cut.train(progress=False)
+    assert result.interrupted and result.episodes == 3 and len(_rows(tmp_path / "cut")) == 3
+    assert len(cut.buffer) == cut.env_steps == sum(int(r["steps"]) for r in _rows(tmp_path / "cut"))
+    Trainer(BATCHED, near_scene, NEAR_TASK, tmp_path / "cut", resume=True, log=quiet).train(progress=False)
+    assert _rows(tmp_path / "cut") == _rows(tmp_path / "straight")

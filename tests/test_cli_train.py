@@ -117,6 +117,21 @@ def test_resume_continues_the_episode_count_and_refuses_new_options(tmp_path, sc
     assert code == 2 and "--resume" in err
 
 
+def test_num_envs_trains_cells_side_by_side_and_refuses_zero_or_negative(tmp_path, scene, capsys):
+    for bad in ("0", "-2"):
+        code, _, err = cli(capsys, "train", "--scene", str(scene), "--out", str(tmp_path / f"bad{bad}"), "--num-envs", bad, *TINY)
+        assert code == 2 and f"--num-envs {bad}" in err and ">= 1" in err and err.count("\n") == 1, err
+        assert not (tmp_path / f"bad{bad}").exists()
+    run = tmp_path / "run"
+    code, out, _ = cli(capsys, "train", "--scene", str(scene), "--episodes", "3", "--num-envs", "2", "--out", str(run), *TINY)
+    assert code == 0 and "2 cells side by side" in out
+    assert json.loads((run / "config.json").read_text())["train"]["num_envs"] == 2
+    rows = _rows(run / "metrics.csv")
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3] and int(rows[-1]["env_steps"]) <= sum(int(r["steps"]) for r in rows)
+    code, _, err = cli(capsys, "train", "--out", str(run), "--resume", "--num-envs", "3")
+    assert code == 2 and "--num-envs" in err
+
+
 def test_unreadable_checkpoint_is_one_line(tmp_path, capsys):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"\x00garbage")

@@ -11,6 +11,10 @@ Flags are generated from the dataclasses, so every default is written once:
 ``pipeline`` reuses :func:`add_train_arguments` and :func:`make_trainer`; the
 option machinery itself lives in :mod:`weldcell.cli.options`.
 
+``--num-envs B`` collects from B cells at once (``weldcell.vector_env``, one
+batched actor call per step); episodes run in rounds of B, and updates stay
+one round per ``--update-every-steps`` transitions whatever B.
+
 Interrupts: Ctrl-C (SIGINT) and SIGTERM both roll back the unfinished episode,
 save ``checkpoints/latest.pt`` and exit with status 130; ``--resume`` then
 continues exactly where the run stopped.
@@ -127,7 +131,8 @@ def make_trainer(args: argparse.Namespace, log=print):
 def report(result, log=print) -> None:
     """Where everything is, and the numbers that matter."""
     log(f"run folder       {result.run_dir}")
-    log(f"episodes         {result.episodes}   env steps {result.env_steps}   updates {result.updates}")
+    cells = f" ({result.num_envs} cells side by side)" if result.num_envs > 1 else ""
+    log(f"episodes         {result.episodes}   env steps {result.env_steps}{cells}   updates {result.updates}")
     log(
         f"speed            {result.env_steps_per_s:.0f} env steps/s overall, "
         f"{result.updates_per_s:.1f} updates/s while updating, {result.wall_s:.0f} s"
