@@ -107,6 +107,9 @@ class WeldCells:
             self.arc_starts, self.arc_ends, self.robot_radii, self.obstacle_centers, self.obstacle_radii, cfg.sensing_radius_m
         )
         self.others = self.observer.others
+        # Farthest a robot can get in one control step (per-axis speed limit, or the weld speed): beyond
+        # this from anything it can touch or capture, a step needs no substep-by-substep look.
+        self._reach_m = max(np.sqrt(2.0) * cfg.velocity_limit_mps, cfg.weld_speed_mps) * cfg.control_timestep_s
         self._layout_changed()
         # Every observation entry is a position inside the walls, a difference of two (<= the workspace's
         # extent), a speed or a difference of speeds, a 0/1 flag, a progress in [0, 1] or a radius, so this
@@ -114,9 +117,6 @@ class WeldCells:
         ws = scene.workspace
         speed = max(cfg.velocity_limit_mps * np.sqrt(2.0), cfg.weld_speed_mps)
         self.observation_bound = float(max(ws.max_abs_m, ws.width_m, ws.height_m, 2.0 * speed, 2.0) + 1.0)
-        # Farthest a robot can get in one control step (per-axis speed limit, or the weld speed): beyond
-        # this from anything it can touch or capture, a step needs no substep-by-substep look.
-        self._reach_m = max(np.sqrt(2.0) * cfg.velocity_limit_mps, cfg.weld_speed_mps) * cfg.control_timestep_s
         self.time_stages = False
         """Accumulate wall seconds per stage of :meth:`step` into :attr:`stage_seconds` (benchmarks)."""
         self.stage_seconds: dict[str, float] = {}
@@ -147,6 +147,11 @@ class WeldCells:
         # D_i + D_m and D_i + D_j of eq. (5), per cell: constant until the layout changes.
         self._obstacle_contact = rewards.obstacle_contact_distance(self.robot_radii, self.obstacle_radii)
         self._robot_contact = rewards.robot_contact_distance(self.robot_radii, self.others)
+        # The same tests with the reach of one step as margin (two robots: twice the reach).
+        reach = self._reach_m + 1e-9
+        self._obstacle_near = self._obstacle_contact + reach
+        self._robot_near = self._robot_contact + 2.0 * reach
+        self._start_near = self.config.capture_radius_m + reach
 
     # --- episodes ----------------------------------------------------------------
 
@@ -180,6 +185,10 @@ class WeldCells:
         self._weld_changed = True  # someone started or finished welding (or a cell reset) since it was last read
         self.proximity = self.observer.proximity(self.positions, self.velocities)
         self._start: np.ndarray | None = None
+        self._no_pairs = (np.zeros(0, np.int64),) * 3
+        self._no_arc = np.full((B, n), welding.FREE, np.int64)
+        self._no_arc.setflags(write=False)
+        self._any_welding = False
 
     def reset(self, cells: np.ndarray | None = None) -> None:
         """Start a new episode in cells ``cells`` (an index array; all by default).
@@ -220,6 +229,7 @@ class WeldCells:
         self.is_welding = fresh(self.is_welding, False)
         self.terminated = fresh(self.terminated, False)
         self._weld_changed = True
+        self._any_welding = bool(self.is_welding.any())
         self.proximity = self.observer.proximity(self.positions, self.velocities)
         self._clock = time.perf_counter()
 
@@ -265,7 +275,8 @@ class WeldCells:
         u = np.minimum(np.maximum(forces, -1.0), 1.0)  # np.clip, without its Python-level overhead
         # Welding robots move along the seam on their own (assumption 1): their actions are ignored,
         # and they are heavy, so nobody drives through them.
-        u[self.is_welding] = 0.0
+        if self._any_welding:
+            u[self.is_welding] = 0.0
         self.physics.set_forces(u)
         if self._weld_changed:
             self.physics.set_welding(self.is_welding)
@@ -280,12 +291,18 @@ class WeldCells:
         substep (swept capture, contacts between control steps); for any other pair that look could
         change nothing. When there are none, the step keeps no substep path at all.
         """
-        prox, reach = self.proximity, self._reach_m + 1e-9
-        self._near_start = np.nonzero(prox.d_start <= self.config.capture_radius_m + reach)
-        # The contact tests of eq. (5) with the reach as their margin.
-        self._near_obstacle = np.nonzero(rewards.touching(prox.d_obstacle, self._obstacle_contact, reach))
-        self._near_robot = np.nonzero(rewards.touching(prox.d_neighbour, self._robot_contact, 2.0 * reach))
-        close = self._near_start[0].size or self._near_obstacle[0].size or self._near_robot[0].size
+        prox = self.proximity
+        close = False
+        # Capture disc and the contact tests of eq. (5), each with the reach as margin.
+        for name, distance, near in (
+            ("_near_start", prox.d_start, self._start_near),
+            ("_near_obstacle", prox.d_obstacle, self._obstacle_near),
+            ("_near_robot", prox.d_neighbour, self._robot_near),
+        ):
+            mask = distance <= near
+            pairs = np.nonzero(mask) if mask.any() else self._no_pairs
+            setattr(self, name, pairs)
+            close = close or bool(pairs[0].size)
         # Where the robots start the step, kept when some pair needs the substep path (None: none does).
         self._start = self.physics.robot_positions() if close else None
 
@@ -294,9 +311,13 @@ class WeldCells:
         self._mark("physics")
         cfg, state, g, physics = self.config, self.state, self.geometry, self.physics
         positions = physics.robot_positions()
-        self.finished_arc = finished = welding.advance(state, g, cfg.control_timestep_s, cfg.weld_speed_mps)
-        cell, robot = np.nonzero(finished != welding.FREE)
-        finished_any = bool(cell.size)
+        finished_any = False
+        if self._any_welding:
+            self.finished_arc = finished = welding.advance(state, g, cfg.control_timestep_s, cfg.weld_speed_mps)
+            cell, robot = np.nonzero(finished != welding.FREE)
+            finished_any = bool(cell.size)
+        else:
+            self.finished_arc = self._no_arc  # nobody welds: nothing to advance
         if finished_any:
             self.terminated = (state.arc_status == welding.WELDED).all(axis=1)
             # Free again, standing still at the end point.
@@ -316,8 +337,10 @@ class WeldCells:
         # The welding flags and arc status the observations and masses depend on change only with an event.
         self._weld_changed = finished_any or bool((is_welding != self.is_welding).any())
         self.is_welding = is_welding
-        cell, robot = np.nonzero(is_welding)
-        if cell.size:
+        if self._weld_changed:
+            self._any_welding = bool(is_welding.any())
+        if self._any_welding:
+            cell, robot = np.nonzero(is_welding)
             # Welders ride their seam exactly: snap to the point given by progress, at weld speed.
             arc = state.robot_arc[cell, robot]
             start = g.starts[cell, arc]
@@ -367,7 +390,7 @@ class WeldCells:
 
     def observe(self) -> np.ndarray:
         """(B, n, obs_dim) float32 local observations (a new array)."""
-        obs = self.observer(self.state, self.proximity, self._weld_changed)
+        obs = self.observer(self.state, self.proximity, self._weld_changed, self._any_welding)
         self._mark("observations")
         return obs
 
@@ -429,4 +452,5 @@ class WeldCells:
         self.terminated = (self.state.arc_status == welding.WELDED).all(axis=1)
         self.physics.set_welding(self.is_welding)
         self._weld_changed = True
+        self._any_welding = bool(self.is_welding.any())
         self.proximity = self.observer.proximity(self.positions, self.velocities)

@@ -132,17 +132,21 @@ class LocalObserver:
         """For (B, n, 2) positions and velocities."""
         return Proximity(positions, velocities, self._fixed_targets, self.others, self.m)
 
-    def __call__(self, state: WeldState, prox: Proximity, state_changed: bool = True) -> np.ndarray:
+    def __call__(self, state: WeldState, prox: Proximity, state_changed: bool = True, anyone_welding: bool = True) -> np.ndarray:
         """The (B, n, obs_dim) float32 observations for weld ``state`` (B cells) and robot ``prox``imity.
 
         ``state_changed`` False says no robot started or finished welding since the last call, so the
-        welding flags and the arcs' status flags written then are still right (they are kept).
+        welding flags and the arcs' status flags written then are still right (they are kept);
+        ``anyone_welding`` False says no robot welds, so no seam progress is shown.
         """
         B, n, m = self.B, self.n, self.m
         welding = state.robot_arc != FREE
         me = self._self
         me[..., 0:4] = prox.state
-        me[..., 5] = np.where(welding, state.arc_progress[self._cell_index, state.robot_arc], 0.0)
+        if anyone_welding:  # else the progress column stays 0 (written when the last welder finished)
+            me[..., 5] = np.where(welding, state.arc_progress[self._cell_index, state.robot_arc], 0.0)
+        elif state_changed:
+            me[..., 5] = 0.0
 
         # Arcs: endpoints relative to each robot, and status as three flags.
         arcs = self._arcs

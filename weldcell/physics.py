@@ -135,6 +135,9 @@ class CellPhysics:
         self.trajectory = np.empty((B, K, self.nstate))
         """(B, K, nstate) each cell's state after each substep of the last step."""
         self._control = np.zeros((B, K, m0.nu))
+        act = index.act
+        # A slice when the robots' motors are in order (as in every scene that holds only them): cheaper.
+        self._act = slice(int(act[0]), int(act[0]) + len(act)) if np.array_equal(act, np.arange(act[0], act[0] + len(act))) else act
         self._sensordata = np.empty((B, K, m0.nsensordata))
         self._warmstart = np.zeros((B, m0.nv))
         self._free_mass = m0.body_mass[index.bodies].copy()
@@ -194,7 +197,7 @@ class CellPhysics:
 
     def set_forces(self, forces: np.ndarray) -> None:
         """(B, n, 2) motor forces, already within [-1, 1], held through the next step."""
-        self._control[:, :, self.index.act] = forces.reshape(self.num_cells, 1, -1)
+        self._control[:, :, self._act] = forces.reshape(self.num_cells, 1, -1)
 
     def set_welding(self, welding: np.ndarray, cells: np.ndarray | None = None) -> None:
         """Give welding robots (``welding`` (B, n) bool) :data:`WELDER_MASS_KG`, the others their own mass."""

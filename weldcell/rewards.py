@@ -47,8 +47,8 @@ def distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndar
     """
     if d_start.shape[-1] == 0:
         return np.zeros(welding.shape)
-    nearest = np.minimum.reduce(np.where(claimable[..., None, :], d_start, np.inf), axis=-1)
-    return np.where(welding | np.isinf(nearest), 0.0, -nearest)
+    nearest = np.min(d_start, axis=-1, where=claimable[..., None, :], initial=np.inf)
+    return np.where(welding | (nearest == np.inf), 0.0, -nearest)
 
 
 def idle_motion_reward(speed: np.ndarray, welding: np.ndarray, claimable: np.ndarray, penalty: float) -> np.ndarray:

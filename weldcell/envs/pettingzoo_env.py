@@ -60,7 +60,7 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
     def robot_infos(self) -> dict[str, dict]:
         """Per agent: its arc (-1 free), arcs welded, obstacle/robot contact now, path length so far."""
         t = self.task
-        welded = t.state.arcs_welded
+        welded = int(t.cells.state.welded_count[0])
         return {
             agent: {"arc": arc, "arcs_welded": welded, "obstacle_collision": hit_o, "robot_collision": hit_r, "path_length_m": path}
             for agent, arc, hit_o, hit_r, path in zip(
@@ -114,7 +114,8 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
         truncated = ended and not terminated
         observations = dict(zip(agents, self._local))
         # A team reward (one scalar) goes to every robot.
-        reward = dict(zip(agents, np.broadcast_to(timestep.reward, (self.n_robots,)).tolist()))
+        r = timestep.reward
+        reward = dict(zip(agents, r.tolist() if isinstance(r, np.ndarray) else [float(r)] * self.n_robots))
         terminations = dict.fromkeys(agents, terminated)
         truncations = dict.fromkeys(agents, truncated)
         infos = self.robot_infos()
