@@ -244,6 +244,16 @@ class _RoundMark:
     torch_rng: torch.Tensor
 
 
+class _Explorer:
+    """The acting policy of a round as the rollout loop's batched policy (``act_batch``)."""
+
+    def __init__(self, act: Any) -> None:
+        self.act_batch = act
+
+    def reset(self, env: Any) -> None:
+        """Nothing to check: the learner was built for this cell."""
+
+
 def _episode_seed(seed: int, episode: int) -> int:
     # Independent of the number of episodes before a resume: episode k always gets the same jitter.
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
@@ -635,68 +645,62 @@ class Trainer:
 
         Returns the episodes' metrics rows in episode order; the caller counts them once written.
         """
+        from weldcell.rollout import run_episodes
+
         cfg = self.config
-        B, n = self.num_envs, len(self.agents)
+        B = self.num_envs
         episodes = self.episode + np.arange(B)
-        live = np.arange(B) < count  # cells whose episode still runs: only their transitions are real
         updating = self.episode >= cfg.warmup_episodes
         random_rows = (episodes < cfg.warmup_episodes) & cfg.warmup_random_actions
         sigmas = np.array([self.noise.std(int(k)) for k in episodes])
         self.noise.reset()  # line 2, for every episode of the round
-        obs, _ = self.env.reset(seed=[_episode_seed(cfg.seed, int(k)) for k in episodes])  # line 3
-        returns = np.zeros((B, n))
-        steps, obstacle_steps, robot_steps = (np.zeros(B, np.int64) for _ in range(3))
-        # Each cell's figures at its episode's last step.
-        arcs, all_welded, end_env_steps, end_updates, end_losses = (np.zeros(B, np.int64) for _ in range(5))
-        paths = np.zeros((B, n))
         losses: list[dict[str, float]] = []
-        while live.any():
-            actions = self._act(obs, sigmas, random_rows)  # line 5: μ_i(o_i) + P_t
-            next_obs, rewards, terminated, truncated, infos = self.env.step(actions)  # lines 6-7
+        ends: dict[int, tuple[int, int, int]] = {}  # id(result) -> env steps, updates, losses when it ended
+
+        def store_and_update(obs, actions, rewards, next_obs, terminated, truncated, live) -> None:
             reward = rewards.astype(np.float32)
+            actions = actions.astype(np.float32)
             self.buffer.add_batch(obs[live], actions[live], reward[live], next_obs[live], terminated[live], truncated[live])  # line 8
-            obs = next_obs  # line 9
             before = self.env_steps
             self.env_steps += int(live.sum())
-            steps[live] += 1
-            returns[live] += reward[live]
-            obstacle_steps[live] += infos["obstacle_collision"][live].sum(axis=1)
-            robot_steps[live] += infos["robot_collision"][live].sum(axis=1)
             due = self.env_steps // cfg.update_every_steps - before // cfg.update_every_steps
             if updating and due and len(self.buffer) >= cfg.batch_size:
                 t0 = time.perf_counter()
                 for _ in range(due * cfg.updates_per_round):
                     losses.append(self.learner.update(self._sample()))  # lines 10-17
                 self._update_time += time.perf_counter() - t0
-            ended = live & (terminated | truncated)
-            arcs[ended] = infos["arcs_welded"][ended]
-            all_welded[ended] = terminated[ended]
-            paths[ended] = infos["path_length_m"][ended]
-            end_env_steps[ended], end_updates[ended], end_losses[ended] = self.env_steps, self.learner.updates, len(losses)
-            live &= ~ended
-        return [
-            {
+
+        def ended(result) -> None:
+            ends[id(result)] = (self.env_steps, self.learner.updates, len(losses))
+
+        # Lines 3-9 in the one rollout loop: reset with each episode's seed, act (μ_i(o_i) + P_t), step.
+        explorer = _Explorer(lambda obs: self._act(obs, sigmas, random_rows))
+        seeds = [_episode_seed(cfg.seed, int(k)) for k in episodes[:count]]
+        results = run_episodes(self.env, explorer, seeds, on_transition=store_and_update, on_episode=ended)
+        rows = []
+        for b, result in enumerate(results):
+            end_env_steps, end_updates, end_losses = ends[id(result)]
+            rows.append({
                 "episode": int(episodes[b]) + 1,
-                "steps": int(steps[b]),
-                "return_total": float(returns[b].sum()),
-                **{f"return_{a}": float(r) for a, r in zip(self.agents, returns[b])},
-                "arcs_welded": int(arcs[b]),
-                "all_welded": int(all_welded[b]),
-                "obstacle_collision": int(obstacle_steps[b] > 0),
-                "obstacle_contact_steps": int(obstacle_steps[b]),
-                "robot_collision": int(robot_steps[b] > 0),
-                "robot_contact_steps": int(robot_steps[b]),
-                "path_length_m_total": float(paths[b].sum()),
-                **{f"path_length_m_{a}": float(p) for a, p in zip(self.agents, paths[b])},
+                "steps": result.steps,
+                "return_total": float(np.sum(result.returns)),
+                **{f"return_{a}": float(r) for a, r in zip(self.agents, result.returns)},
+                "arcs_welded": result.arcs_welded,
+                "all_welded": int(result.completed),
+                "obstacle_collision": int(result.obstacle_collision),
+                "obstacle_contact_steps": result.obstacle_contact_steps,
+                "robot_collision": int(result.robot_collision),
+                "robot_contact_steps": result.robot_contact_steps,
+                "path_length_m_total": float(np.sum(result.path_length_m)),
+                **{f"path_length_m_{a}": float(p) for a, p in zip(self.agents, result.path_length_m)},
                 "noise_std": float(sigmas[b]),
-                "env_steps": int(end_env_steps[b]),
-                "updates": int(end_updates[b]),
+                "env_steps": end_env_steps,
+                "updates": end_updates,
                 # The updates made while this episode ran.
-                "critic_loss": _mean_of(losses[: end_losses[b]], "critic_loss"),
-                "actor_loss": _mean_of(losses[: end_losses[b]], "actor_loss"),  # absent in updates skipped by policy_delay
-            }
-            for b in range(count)
-        ]
+                "critic_loss": _mean_of(losses[:end_losses], "critic_loss"),
+                "actor_loss": _mean_of(losses[:end_losses], "actor_loss"),  # absent in updates skipped by policy_delay
+            })
+        return rows
 
     def _act(self, obs: np.ndarray, sigmas: np.ndarray, random_rows: np.ndarray) -> np.ndarray:
         """Line 5 for every cell: observations (B, N, obs_dim) -> actions (B, N, act_dim) in [-1, 1].

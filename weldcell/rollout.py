@@ -170,6 +170,7 @@ def run_episodes(
     on_episode: Callable[[EpisodeResult], None] | None = None,
     stop_when: Callable[[list[EpisodeResult]], bool] | None = None,
     on_step: Callable[[WeldVectorEnv, np.ndarray], None] | None = None,
+    on_transition: Callable[..., None] | None = None,
     max_steps: int | None = None,
 ) -> list[EpisodeResult]:
     """One episode per seed of ``seeds``, B at a time; results in the order of ``seeds``.
@@ -179,6 +180,10 @@ def run_episodes(
     the resets and after every step (``steps``: (B,) steps of each running
     episode, -1 where none runs): ``weldcell render`` draws its frames there.
     ``max_steps`` cuts every episode short (not completed unless it was).
+    ``on_transition(obs, actions, rewards, next_obs, terminated, truncated, live)``
+    sees every batch step before its episodes are closed (a learner stores the
+    rows of ``live``, the sub-environments whose episode ran in that step, and
+    updates there); ``next_obs`` of an episode's last step is its final observation.
     """
     if env.autoreset_mode is not AutoresetMode.DISABLED:
         raise OptionError("run_episodes needs a vector env with autoreset_mode='disabled' (it resets each episode with its own seed)")
@@ -223,7 +228,10 @@ def run_episodes(
         active = episode >= 0
         actions = acting.act(obs, active)
         actions[~active] = 0.0
+        before = obs
         obs, rewards, terminated, truncated, infos = env.step(actions)
+        if on_transition is not None:
+            on_transition(before, actions, rewards, obs, terminated, truncated, active)
         returns += rewards
         obstacle_steps += infos["obstacle_collision"].sum(axis=1)
         robot_steps += infos["robot_collision"].sum(axis=1)
