@@ -329,6 +329,11 @@ class WeldCells:
             path = np.concatenate((self._start[:, None], physics.substep_positions()), axis=1)  # (B, K + 1, n, 2)
             cell, robot, arc = self._near_start
             if cell.size:
+                # Only a free robot can capture, and only an unwelded arc (a welder that finished this step
+                # is free again): the other pairs' distances cannot change what capture() decides.
+                keep = (state.robot_arc[cell, robot] == welding.FREE) & (state.arc_status[cell, arc] == welding.UNWELDED)
+                cell, robot, arc = cell[keep], robot[keep], arc[keep]
+            if cell.size:
                 # Capture along the path of this step (a robot passing over a start at speed captures it).
                 # Any other pair stays farther than the capture radius all step, as its end distance says.
                 d_start[cell, robot, arc] = welding.path_distances(path[cell, :, robot], g.starts[cell, arc])
