@@ -452,7 +452,9 @@ class WeldCells:
             self.reward_terms[k][b] = v
         self.rngs[b].set_state(saved["rng"])
         for name in self._CELL_FIELDS:
-            getattr(self, name)[b] = saved[name]
+            array = getattr(self, name).copy()  # some results are shared read-only constants (nobody captured)
+            array[b] = saved[name]
+            setattr(self, name, array)
         self.is_welding = self.state.robot_arc != welding.FREE
         self.terminated = (self.state.arc_status == welding.WELDED).all(axis=1)
         self.physics.set_welding(self.is_welding)

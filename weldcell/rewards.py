@@ -47,7 +47,7 @@ def distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndar
     """
     if d_start.shape[-1] == 0:
         return np.zeros(welding.shape)
-    nearest = np.min(d_start, axis=-1, where=claimable[..., None, :], initial=np.inf)
+    nearest = np.minimum.reduce(d_start, axis=-1, where=claimable[..., None, :], initial=np.inf)
     return np.where(welding | (nearest == np.inf), 0.0, -nearest)
 
 
@@ -119,4 +119,5 @@ def collision_reward(obstacle_hit: np.ndarray, robot_hit: np.ndarray, robot_coll
 def total_reward(weights: tuple[float, float, float], r_w: np.ndarray, r_d: np.ndarray, r_c: np.ndarray) -> np.ndarray:
     """Eq. (2): k1 r_w + k2 r_d + k3 r_c, per robot."""
     k1, k2, k3 = weights
-    return k1 * r_w + k2 * r_d + k3 * r_c
+    # x * 1.0 is x exactly: skipping the unit weights (the default set) changes no bit, only the time.
+    return (r_w if k1 == 1.0 else k1 * r_w) + (r_d if k2 == 1.0 else k2 * r_d) + (r_c if k3 == 1.0 else k3 * r_c)

@@ -180,14 +180,14 @@ class WeldingTask(base.Task):
         return specs.BoundedArray((2 * self.n_robots,), np.float64, -1.0, 1.0, name="forces (ux, uy) per robot")
 
     def get_observation(self, physics: WeldPhysics) -> collections.OrderedDict:
-        s = self.state
+        c = self.cells
         return collections.OrderedDict(
-            local=self.cells.observe()[0],
-            arc_status=s.arc_status.copy(),
-            robot_arc=s.robot_arc.copy(),
-            obstacle_collision=self.obstacle_hit.copy(),
-            robot_collision=self.robot_hit.copy(),
-            path_length_m=self.path_length_m.copy(),
+            local=c.observe()[0],
+            arc_status=c.state.arc_status[0].copy(),
+            robot_arc=c.state.robot_arc[0].copy(),
+            obstacle_collision=c.obstacle_hit[0].copy(),
+            robot_collision=c.robot_hit[0].copy(),
+            path_length_m=c.path_length_m[0].copy(),
         )
 
     def observation_spec(self, physics: WeldPhysics) -> collections.OrderedDict:

@@ -164,6 +164,18 @@ class WeldState:
         return bool((self.arc_status == WELDED).all())
 
 
+_NOTHING: dict[tuple[int, ...], np.ndarray] = {}
+
+
+def _nothing(shape: tuple[int, ...]) -> np.ndarray:
+    """A read-only all-FREE result of ``shape`` (nobody finished or captured), made once per shape."""
+    result = _NOTHING.get(shape)
+    if result is None:
+        result = _NOTHING[shape] = np.full(shape, FREE, np.int64)
+        result.setflags(write=False)
+    return result
+
+
 def _flat(state: WeldState) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(C, m), (C, m), (C, m), (C, n) views of a state with any leading axes (C cells)."""
     m, n = state.arc_status.shape[-1], state.robot_arc.shape[-1]
@@ -179,8 +191,8 @@ def advance(state: WeldState, geometry: ArcGeometry, dt_s: float, weld_speed_mps
     Returns (..., n) int: the arc each robot finished this step, -1 for none.
     Those arcs are WELDED and those robots FREE.
     """
-    if state.robot_arc.max(initial=FREE) == FREE:
-        return np.full(state.robot_arc.shape, FREE, np.int64)  # the common case: nobody welds
+    if np.maximum.reduce(state.robot_arc, axis=None, initial=FREE) == FREE:
+        return _nothing(state.robot_arc.shape)  # the common case: nobody welds
     status, _, progress, robot_arc = _flat(state)
     lengths = geometry.lengths.reshape(-1, progress.shape[1])
     cell, robot = np.nonzero(robot_arc != FREE)
@@ -206,16 +218,16 @@ def capture(state: WeldState, d_start: np.ndarray, capture_radius_m: float) -> n
     each arc at most once per cell. Returns (..., n) int: the arc each robot
     captured, -1 for none.
     """
-    captured = np.full(state.robot_arc.shape, FREE, np.int64)
     if d_start.size == 0 or np.minimum.reduce(d_start, axis=None) > capture_radius_m:
-        return captured  # the common case: nobody is near any start
+        return _nothing(state.robot_arc.shape)  # the common case: nobody is near any start
+    captured = np.full(state.robot_arc.shape, FREE, np.int64)
     status, arc_robot, progress, robot_arc = _flat(state)
     n, m = robot_arc.shape[1], status.shape[1]
     near = d_start.reshape(-1, n, m) <= capture_radius_m
     near &= (robot_arc == FREE)[:, :, None]
     near &= (status == UNWELDED)[:, None, :]
     if not near.any():
-        return captured
+        return _nothing(state.robot_arc.shape)
     # Greedy matching, all cells at once: each round takes every cell's closest remaining pair (argmin
     # over the flattened (robot, arc) grid picks the lower robot, then the lower arc, among equals).
     left = np.where(near, d_start.reshape(-1, n, m), np.inf)
