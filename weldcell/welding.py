@@ -145,8 +145,9 @@ class WeldState:
     @property
     def welded_count(self) -> np.ndarray | int:
         """Arcs welded: an int for one cell, (B,) for a batch."""
-        count = np.count_nonzero(self.arc_status == WELDED, axis=-1)
-        return int(count) if self.arc_status.ndim == 1 else count
+        welded = self.arc_status == WELDED
+        # np.count_nonzero with an axis goes through Python; a sum of bools is one C call.
+        return int(np.count_nonzero(welded)) if welded.ndim == 1 else np.add.reduce(welded, axis=-1, dtype=np.int64)
 
     @property
     def arcs_welded(self) -> int:
