@@ -66,11 +66,7 @@ class Proximity:
         """(B, n, 4) x, y, vx, vy of every robot."""
         self.rel_fixed = rel = fixed_targets[:, None, :, :] - positions[:, :, None, :]
         """(B, n, 2m + k, 2): arc 0 start, arc 0 end, arc 1 start, ..., then obstacle centres, relative to each robot."""
-        n = state.shape[1]
-        # Every pair's difference, then the diagonal dropped (row i keeps j != i in order: the neighbour
-        # slots of ``others``), by reshaping instead of a fancy index.
-        pair = (state[:, None, :, :] - state[:, :, None, :]).reshape(len(state), n * n, 4)[:, 1:]
-        self.rel_neighbour = pair.reshape(len(state), n - 1, n + 1, 4)[:, :, :-1].reshape(len(state), n, n - 1, 4)
+        self.rel_neighbour = state[:, others] - state[:, :, None, :]
         """(B, n, n-1, 4) relative position and velocity of every other robot, in neighbour-slot order."""
         dist = np.hypot(rel[..., 0], rel[..., 1])
         self.d_start = dist[..., 0 : 2 * m : 2]
