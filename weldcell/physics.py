@@ -94,6 +94,10 @@ def saturate(model: mujoco.MjModel, index: RobotIndex, velocity_limit_mps: float
     model.dof_damping[index.dadr] = inv_dt
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_EULERDAMP
     model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    # Not eq. (1), just speed: the midphase (a BVH test between two bodies' geoms) only culls pairs the narrow
+    # phase would reject anyway, and a cell's bodies hold one geom or a few, so it costs more than it saves.
+    # Off, the same contacts come out, bit for bit (measured on paper over 4,800 cell steps), sooner.
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
 
 
 def default_threads(num_cells: int) -> int:

@@ -128,12 +128,16 @@ def mj_step_name(substeps: int) -> str:
 
 
 def mj_step_case(scene: str, seed: int, substeps: int) -> Case:
-    """Bare ``mujoco.mj_step(m, d, nstep=substeps)`` on the scene's model: the physics limit of one cell."""
+    """Bare ``mujoco.mj_step(m, d, nstep=substeps)`` on the env's own model: the physics limit of one cell."""
     import mujoco
 
+    from weldcell.physics import RobotIndex, saturate
     from weldcell.scene import load_scene
 
-    model = load_scene(scene).compile()
+    # The model the env steps: eq. (1)'s saturation and the collision settings built in (weldcell.physics.saturate).
+    cell = load_scene(scene)
+    model = cell.compile()
+    saturate(model, RobotIndex(model, cell), 1.0)
     data = mujoco.MjData(model)
     ctrl = np.random.default_rng(seed).uniform(-1.0, 1.0, (ACTION_POOL, model.nu))
 
@@ -143,7 +147,7 @@ def mj_step_case(scene: str, seed: int, substeps: int) -> Case:
         if (i + 1) % EPISODE_STEPS == 0:
             mujoco.mj_resetData(model, data)  # as the envs reset every episode
 
-    note = f"same compiled {scene} model, ctrl set per step, reset every {EPISODE_STEPS} steps"
+    note = f"the env's {scene} model (saturated, as weldcell.physics builds it), ctrl set per step, reset every {EPISODE_STEPS} steps"
     return Case(mj_step_name(substeps), stepping(step), "limit", note)
 
 
@@ -168,7 +172,7 @@ def rollout_name(num_envs: int, threads: int) -> str:
 
 
 def rollout_case(scene: str, num_envs: int, seed: int, substeps: int, threads: int = 2) -> Case:
-    """The physics limit of B cells: ``mujoco.rollout`` over B copies of the compiled scene, no task layer.
+    """The physics limit of B cells: ``mujoco.rollout`` over B copies of the env's own model, no task layer.
 
     One call is one control step of every cell: a rollout of ``substeps``
     physics steps from each cell's current state, its random control held
@@ -180,9 +184,13 @@ def rollout_case(scene: str, num_envs: int, seed: int, substeps: int, threads: i
     import mujoco
     from mujoco import rollout
 
+    from weldcell.physics import RobotIndex, saturate
     from weldcell.scene import load_scene
 
-    model = load_scene(scene).compile()
+    # The model the env steps: eq. (1)'s saturation and the collision settings built in (weldcell.physics.saturate).
+    cell = load_scene(scene)
+    model = cell.compile()
+    saturate(model, RobotIndex(model, cell), 1.0)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     start = np.empty(mujoco.mj_stateSize(model, spec))
     mujoco.mj_getState(model, mujoco.MjData(model), start, spec)
@@ -204,7 +212,7 @@ def rollout_case(scene: str, num_envs: int, seed: int, substeps: int, threads: i
             np.copyto(initial, states[:, -1])
 
     note = (
-        f"same compiled {scene} model, {substeps} substeps per control step, from the start state, "
+        f"the env's {scene} model (saturated, as weldcell.physics builds it), {substeps} substeps per control step, from the start state, "
         f"reset every {EPISODE_STEPS} steps"
     )
     return Case(rollout_name(num_envs, threads), stepping(step), "limit", note, batch=num_envs, close=pool.close)
