@@ -22,7 +22,6 @@ import weldcell
 from weldcell.evaluation import run_episode
 from weldcell.generator import random_scene
 from weldcell.physics import _model_arrays, adopt_arrays
-from weldcell.scene import load_scene
 from weldcell.welding import FREE, ArcGeometry
 
 # Robot a starts on the start of a 0.1 m arc: captured in step 1, welded 10 steps later (0.01 m per step).
