@@ -185,6 +185,7 @@ class WeldCells:
         self._weld_changed = True  # someone started or finished welding (or a cell reset) since it was last read
         self.proximity = self.observer.proximity(self.positions, self.velocities)
         self._start: np.ndarray | None = None
+        self._capture_possible = True
         self._no_pairs = (np.zeros(0, np.int64),) * 3
         self._no_arc = np.full((B, n), welding.FREE, np.int64)
         self._no_arc.setflags(write=False)
@@ -283,6 +284,10 @@ class WeldCells:
         self._find_close_pairs()
         self._mark("actions")
 
+    def look_again(self) -> None:
+        """Robots were moved outside a step (placed by hand): judge the next step's close pairs from the physics state."""
+        self.proximity = self.observer.proximity(self.physics.robot_positions(), self.physics.robot_velocities())
+
     def _find_close_pairs(self) -> None:
         """The (cell, robot, arc start / obstacle / other robot) pairs that may capture or touch within this step.
 
@@ -303,6 +308,8 @@ class WeldCells:
             pairs = np.nonzero(mask) if mask.any() else self._no_pairs
             setattr(self, name, pairs)
             close = close or bool(pairs[0].size)
+        # No robot within the capture radius plus one step's reach of a start: nobody can capture this step.
+        self._capture_possible = bool(self._near_start[0].size)
         # Where the robots start the step, kept when some pair needs the substep path (None: none does).
         self._start = self.physics.robot_positions() if close else None
 
@@ -323,11 +330,14 @@ class WeldCells:
             # Free again, standing still at the end point.
             positions[cell, robot] = g.ends[cell, finished[cell, robot]]
             physics.set_robot_state(cell, robot, positions[cell, robot], np.zeros((cell.size, 2)))
-        d_start = g.start_distances(positions)
         path = None
         if self._start is not None:  # some pair may capture or touch within this step: follow its substeps
             path = np.concatenate((self._start[:, None], physics.substep_positions()), axis=1)  # (B, K + 1, n, 2)
-            cell, robot, arc = self._near_start
+        capture_possible = self._capture_possible or finished_any
+        self._capture_possible = True  # an update without apply_actions (a robot placed by hand) always looks
+        if capture_possible:
+            d_start = g.start_distances(positions)
+            cell, robot, arc = self._near_start if path is not None else self._no_pairs
             if cell.size:
                 # Only a free robot can capture, and only an unwelded arc (a welder that finished this step
                 # is free again): the other pairs' distances cannot change what capture() decides.
@@ -337,11 +347,16 @@ class WeldCells:
                 # Capture along the path of this step (a robot passing over a start at speed captures it).
                 # Any other pair stays farther than the capture radius all step, as its end distance says.
                 d_start[cell, robot, arc] = welding.path_distances(path[cell, :, robot], g.starts[cell, arc])
-        self.captured_arc = welding.capture(state, d_start, cfg.capture_radius_m)
-        is_welding = state.robot_arc != welding.FREE
+            self.captured_arc = welding.capture(state, d_start, cfg.capture_radius_m)
+        else:
+            self.captured_arc = self._no_arc  # nobody was within reach of a start: no capture this step
         # The welding flags and arc status the observations and masses depend on change only with an event.
-        self._weld_changed = finished_any or bool((is_welding != self.is_welding).any())
-        self.is_welding = is_welding
+        self._weld_changed = finished_any
+        if capture_possible:
+            is_welding = state.robot_arc != welding.FREE
+            self._weld_changed = finished_any or bool((is_welding != self.is_welding).any())
+            self.is_welding = is_welding
+        is_welding = self.is_welding
         if self._weld_changed:
             self._any_welding = bool(is_welding.any())
         if self._any_welding:

@@ -151,7 +151,10 @@ class WeldingTask(base.Task):
     def before_step(self, action, physics: WeldPhysics) -> None:
         n = self.n_robots
         u = validate_forces(action, [(2 * n,), (n, 2)])
+        placed = physics.placed
         physics.push()  # what a caller wrote into the MjData since the last step counts
+        if placed:  # robots placed by hand: this step's close pairs are judged from where they are now
+            self.cells.look_again()
         self.cells.apply_actions(u.reshape(1, n, 2))
 
     def after_step(self, physics: WeldPhysics) -> None:
