@@ -186,6 +186,7 @@ class WeldCells:
         self.proximity = self.observer.proximity(self.positions, self.velocities)
         self._start: np.ndarray | None = None
         self._capture_possible = True
+        self._claimable: np.ndarray | None = None
         self._no_pairs = (np.zeros(0, np.int64),) * 3
         self._no_arc = np.full((B, n), welding.FREE, np.int64)
         self._no_arc.setflags(write=False)
@@ -230,6 +231,7 @@ class WeldCells:
         self.is_welding = fresh(self.is_welding, False)
         self.terminated = fresh(self.terminated, False)
         self._weld_changed = True
+        self._claimable = None  # r_w and the claimable arcs are computed again
         self._any_welding = bool(self.is_welding.any())
         self.proximity = self.observer.proximity(self.positions, self.velocities)
         self._clock = time.perf_counter()
@@ -392,8 +394,9 @@ class WeldCells:
                 delta = sub[cell, :, robot] - sub[cell, :, self.others[robot, slot]]
                 hit = rewards.touching(np.hypot(delta[..., 0], delta[..., 1]), self._robot_contact[cell, robot, slot, None]).any(axis=1)
                 self.robot_hit[cell[hit], robot[hit]] = True
-        r_w = rewards.welding_reward(is_welding)
-        claimable = welding.claimable(state)
+        if self._weld_changed or self._claimable is None:  # r_w and the claimable arcs change only with an event
+            self._r_w, self._claimable = rewards.welding_reward(is_welding), welding.claimable(state)
+        r_w, claimable = self._r_w, self._claimable
         r_d = rewards.distance_reward(prox.d_start, is_welding, claimable)
         if cfg.idle_motion_penalty > 0.0:
             speed = np.hypot(self.velocities[..., 0], self.velocities[..., 1])
@@ -474,5 +477,6 @@ class WeldCells:
         self.terminated = (self.state.arc_status == welding.WELDED).all(axis=1)
         self.physics.set_welding(self.is_welding)
         self._weld_changed = True
+        self._claimable = None  # r_w and the claimable arcs are computed again
         self._any_welding = bool(self.is_welding.any())
         self.proximity = self.observer.proximity(self.positions, self.velocities)
