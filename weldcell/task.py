@@ -150,12 +150,15 @@ class WeldingTask(base.Task):
 
     def before_step(self, action, physics: WeldPhysics) -> None:
         n = self.n_robots
-        u = validate_forces(action, [(2 * n,), (n, 2)])
+        self.apply(validate_forces(action, [(2 * n,), (n, 2)]).reshape(n, 2), physics)
+
+    def apply(self, forces: np.ndarray, physics: WeldPhysics) -> None:
+        """Forces (n, 2), already validated (real, finite), for the next physics step."""
         placed = physics.placed
         physics.push()  # what a caller wrote into the MjData since the last step counts
         if placed:  # robots placed by hand: this step's close pairs are judged from where they are now
             self.cells.look_again()
-        self.cells.apply_actions(u.reshape(1, n, 2))
+        self.cells.apply_actions(forces.reshape(1, self.n_robots, 2))
 
     def after_step(self, physics: WeldPhysics) -> None:
         if physics.placed:  # robots placed by hand since the step (tests, scripted set-ups)

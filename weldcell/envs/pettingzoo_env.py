@@ -107,17 +107,24 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
             if len(actions) != self.n_robots:
                 missing = [a for a in self.agents if a not in actions]
                 raise ActionError(f"no action for {', '.join(missing)}; give every live agent a (2,) force")
-        timestep = self.environment.step(forces)
-        self._local = timestep.observation["local"]
+        # The dm_env step without its observation dict and TimeStep (this adapter reads the cells' arrays):
+        # the task's hooks around one physics step, and dm_control's step count, which sets the time limit.
+        env, task, cells = self.environment, self.task, self.task.cells
+        task.apply(forces, self.physics)
+        self.physics.step(env._n_sub_steps)
+        task.after_step(self.physics)
+        env._step_count += 1
+        self._local = cells.observe()[0]
         self._record_trails()
         agents = self.agents
-        ended = timestep.last()
-        terminated = ended and timestep.discount == 0.0
-        truncated = ended and not terminated
+        terminated = bool(cells.terminated[0])
+        truncated = not terminated and env._step_count >= env._step_limit
+        ended = terminated or truncated
+        env._reset_next_step = ended
         observations = dict(zip(agents, self._local))
         # A team reward (one scalar) goes to every robot.
-        r = timestep.reward
-        reward = dict(zip(agents, r.tolist() if isinstance(r, np.ndarray) else [float(r)] * self.n_robots))
+        r = cells.rewards[0]
+        reward = dict(zip(agents, [float(r.sum())] * self.n_robots if task.config.team_reward else r.tolist()))
         terminations = dict.fromkeys(agents, terminated)
         truncations = dict.fromkeys(agents, truncated)
         infos = self.robot_infos()
