@@ -89,13 +89,17 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
             raise ActionError(
                 f"actions is a {type(actions).__name__}; expected a dict {{agent: (2,) force}} for {', '.join(self.agents)}"
             )
-        forces = self._forces
-        if len(actions) == self.n_robots and all(
-            type(a) is np.ndarray and a.shape == (2,) and a.dtype.kind == "f" for a in actions.values()
-        ) and actions.keys() == self._index.keys():
-            # The common case: one float (2,) array per agent; one finiteness check for all of them.
+        forces, index = self._forces, self._index
+        # The common case: one float (2,) array per agent, copied in one pass; one finiteness check for all.
+        fast = len(actions) == self.n_robots
+        if fast:
             for agent, action in actions.items():
-                forces[self._index[agent]] = action
+                i = index.get(agent)
+                if i is None or type(action) is not np.ndarray or action.shape != (2,) or action.dtype.kind != "f":
+                    fast = False
+                    break
+                forces[i] = action
+        if fast:
             if not np.isfinite(forces).all():
                 forces[:] = [validate_forces(actions[a], [(2,)], what=f"action for {a}") for a in self.possible_agents]
         else:
