@@ -264,13 +264,13 @@ def test_planner_bench_measures_a_small_size():
 
 def test_learner_bench_times_updates():
     from agents.config import get_preset
-    from weldcell.benchmarks.learner import update_throughput
+    from agents.bench import update_throughput
 
     assert update_throughput(get_preset("fast"), n_agents=3, obs_dim=20, seconds=0.05) > 0
 
 
 def test_benchmarks_never_import_agents():
-    modules = ", ".join(f"weldcell.benchmarks.{m}" for m in ("common", "env", "peers", "profile", "memory", "render", "planner", "learner"))
+    modules = ", ".join(f"weldcell.benchmarks.{m}" for m in ("common", "env", "peers", "profile", "memory", "render", "planner"))
     code = f"import sys, {modules}, weldcell.cli.bench; print([m for m in sys.modules if m.split('.')[0] == 'agents'])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 0, out.stderr

@@ -13,7 +13,8 @@ Nothing in :mod:`weldcell` imports this package; ``weldcell bench`` (in
 - :mod:`~weldcell.benchmarks.render`: frames/s of the offscreen renderer (``weldcell bench render``);
 - :mod:`~weldcell.benchmarks.planner`: planning time and the planner policy per scene size
   (``weldcell bench planner``);
-- :mod:`~weldcell.benchmarks.learner`: MADDPG updates/s and training env steps/s
-  (``weldcell bench learner``); the one module that needs :mod:`agents`, imported inside
-  its functions only, so that ``weldcell`` never imports ``agents`` at module level.
+
+The learner's own benchmark (MADDPG updates/s and training env steps/s,
+``weldcell bench learner``) is :mod:`agents.bench`: the simulation never
+imports :mod:`agents`, so it lives with the learner and the CLI calls it.
 """

@@ -229,7 +229,7 @@ def _planner(args: argparse.Namespace) -> int:
 
 
 def _learner(args: argparse.Namespace) -> int:
-    from weldcell.benchmarks.learner import learner_bench
+    from agents.bench import learner_bench  # the CLI is the layer that may import agents/
 
     if args.seconds <= 0 or args.episodes < 0:
         raise OptionError("--seconds must be positive and --episodes at least 0")

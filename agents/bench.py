@@ -6,10 +6,10 @@
 2. env steps/s while training: a short :class:`agents.trainer.Trainer` run
    past warm-up, acting with noise, storing and updating as in a real run.
 
-This is the one benchmark that needs the learner. It is a tool at the CLI's
-level: every function here imports :mod:`agents` (and torch) inside its
-body, never at module level, so importing :mod:`weldcell.benchmarks` keeps
-the simulation free of ``agents``.
+It lives with the learner it measures: the simulation (:mod:`weldcell`,
+its benchmarks included) never imports :mod:`agents`; the CLI, which wires
+the two, calls :func:`learner_bench`. The timing helpers it shares with the
+other benchmarks come from :mod:`weldcell.benchmarks.common`.
 
 Numbers depend on the machine and on what else runs on it; compare them only
 on the same machine.
@@ -29,7 +29,6 @@ import numpy as np
 def update_throughput(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2, seconds: float = 10.0) -> float:
     """MADDPG updates per second at ``config.batch_size`` (random data, CPU threads as configured).
 
-    Imports :mod:`agents` and torch when called.
     """
     import torch
 
@@ -55,7 +54,6 @@ def update_throughput(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2
 def training_throughput(config: Any, scene: str, episodes: int = 20) -> tuple[float, float]:
     """(env steps/s, updates/s while updating) of a short training run past warm-up.
 
-    Imports :mod:`agents` when called.
     """
     from agents.trainer import Trainer
 
@@ -71,7 +69,6 @@ def learner_bench(
 ) -> None:
     """Print updates/s at three batch sizes, then a short training run's env steps/s and updates/s.
 
-    Imports :mod:`agents` and torch when called.
     """
     import torch
 
