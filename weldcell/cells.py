@@ -417,6 +417,20 @@ class WeldCells:
         self._mark("observations")
         return obs
 
+    def infos(self) -> dict[str, np.ndarray]:
+        """What every cell reports after a step, as new (B, ...) arrays (the envs' infos all come from here).
+
+        ``arcs_welded`` (B,), ``robot_arc`` (B, n) (-1 free), ``obstacle_collision`` and
+        ``robot_collision`` (B, n) (this step, at its end or any substep), ``path_length_m`` (B, n).
+        """
+        return {
+            "arcs_welded": self.state.welded_count,
+            "robot_arc": self.state.robot_arc.copy(),
+            "obstacle_collision": self.obstacle_hit.copy(),
+            "robot_collision": self.robot_hit.copy(),
+            "path_length_m": self.path_length_m.copy(),
+        }
+
     def snapshot(self, b: int) -> CellSnapshot:
         """A read-only copy of cell ``b`` as it is now, for scripted policies (they never read the task itself)."""
         s, cfg = self.state, self.config

@@ -267,7 +267,7 @@ class WeldPhysics(dm_mujoco.Physics):
     keeps it and the :class:`CellPhysics` state in step (:meth:`push`, :meth:`pull`).
     """
 
-    cells: CellPhysics | None = None
+    cell_physics: CellPhysics | None = None
     placed = False
     """Set when robots were placed through this view since the last step (the task then reads them from the MjData)."""
 
@@ -290,17 +290,17 @@ class WeldPhysics(dm_mujoco.Physics):
 
     def attach(self, cells: CellPhysics) -> None:
         """Step through ``cells`` (B = 1, whose model is this physics' model)."""
-        self.cells = cells
+        self.cell_physics = cells
 
     def push(self) -> None:
         """MjData -> the cell state (what a user wrote into the data between steps counts)."""
-        mujoco.mj_getState(self.model.ptr, self.data.ptr, self.cells.state[0], STATE)
+        mujoco.mj_getState(self.model.ptr, self.data.ptr, self.cell_physics.state[0], STATE)
         self.placed = False
 
     def pull(self) -> None:
         """The cell state -> MjData, with positions of bodies and contacts for rendering."""
         m, d = self.model.ptr, self.data.ptr
-        mujoco.mj_setState(m, d, self.cells.state[0], STATE)
+        mujoco.mj_setState(m, d, self.cell_physics.state[0], STATE)
         mujoco.mj_kinematics(m, d)
 
     # --- named quantities --------------------------------------------------
@@ -336,9 +336,9 @@ class WeldPhysics(dm_mujoco.Physics):
 
     def step(self, nstep: int = 1) -> None:
         """One control step of this cell (dm_control passes the substeps; the cell physics knows them)."""
-        if self.cells is None or nstep != self.cells.substeps:
-            raise RuntimeError(f"WeldPhysics.step({nstep}): a welding cell steps whole control steps of {getattr(self.cells, 'substeps', '?')} substeps")
-        self.cells.step()  # the task's after_step puts the result (welders snapped) into the MjData
+        if self.cell_physics is None or nstep != self.cell_physics.substeps:
+            raise RuntimeError(f"WeldPhysics.step({nstep}): a welding cell steps whole control steps of {getattr(self.cell_physics, 'substeps', '?')} substeps")
+        self.cell_physics.step()  # the task's after_step puts the result (welders snapped) into the MjData
 
 
 def _model_arrays(model: mujoco.MjModel) -> list[str]:

@@ -191,7 +191,7 @@ def run_episodes(
     acting = _Batched(policy, env) if hasattr(policy, "act_batch") else _PerCell(policy, env)
     seeds = list(seeds)
     episode = np.full(B, -1)  # index into seeds of each sub-environment's episode, -1: idle
-    returns, path = np.zeros((B, n)), np.zeros((B, n))
+    returns = np.zeros((B, n))
     obstacle_steps, robot_steps, steps = np.zeros(B, np.int64), np.zeros(B, np.int64), np.zeros(B, np.int64)
     references: list[Any] = [None] * B
     skipped = np.zeros(B, bool)
@@ -236,7 +236,6 @@ def run_episodes(
         obstacle_steps += infos["obstacle_collision"].sum(axis=1)
         robot_steps += infos["robot_collision"].sum(axis=1)
         steps += 1
-        path[:] = infos["path_length_m"]
         if record_trajectories:
             for b in np.flatnonzero(active).tolist():
                 trajectories[b].append(env.cells.positions[b].copy())
@@ -257,7 +256,7 @@ def run_episodes(
                 obstacle_contact_steps=int(obstacle_steps[b]),
                 robot_contact_steps=int(robot_steps[b]),
                 returns=returns[b].tolist(),
-                path_length_m=path[b].tolist(),
+                path_length_m=infos["path_length_m"][b].tolist(),
                 trajectory=np.stack(trajectories[b]) if record_trajectories else None,
                 planner_ratios_skipped=bool(skipped[b]),
             )

@@ -111,15 +111,7 @@ class WeldVectorEnv(gymnasium.vector.VectorEnv):
         return self.cells.scenes
 
     def _infos(self) -> dict[str, Any]:
-        c = self.cells
-        values = {
-            "arcs_welded": c.state.welded_count,
-            "robot_arc": c.state.robot_arc.copy(),
-            "obstacle_collision": c.obstacle_hit.copy(),
-            "robot_collision": c.robot_hit.copy(),
-            "path_length_m": c.path_length_m.copy(),
-            "episode_steps": c.steps.copy(),
-        }
+        values = {**self.cells.infos(), "episode_steps": self.cells.steps.copy()}
         mask = np.ones(self.num_envs, bool)
         return {**values, **{f"_{k}": mask for k in _INFO_KEYS}}
 

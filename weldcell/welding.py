@@ -155,12 +155,6 @@ class WeldState:
         return int(np.count_nonzero(self.arc_status == WELDED))
 
     @property
-    def done(self) -> np.ndarray | bool:
-        """Every arc welded: a bool for one cell, (B,) for a batch."""
-        done = (self.arc_status == WELDED).all(axis=-1)
-        return bool(done) if self.arc_status.ndim == 1 else done
-
-    @property
     def all_welded(self) -> bool:
         return bool((self.arc_status == WELDED).all())
 

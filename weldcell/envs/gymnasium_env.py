@@ -34,14 +34,8 @@ class WeldCellEnv(CellAdapter, gymnasium.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (2 * self.n_robots,), np.float32)
 
     def _info(self, rewards: np.ndarray | None = None) -> dict:
-        t = self.task
-        info = {
-            "arcs_welded": t.state.arcs_welded,
-            "robot_arc": t.state.robot_arc.copy(),
-            "obstacle_collision": t.obstacle_hit.copy(),
-            "robot_collision": t.robot_hit.copy(),
-            "path_length_m": t.path_length_m.copy(),
-        }
+        info = {k: v[0] for k, v in self.task.cells.infos().items()}  # cell 0 of the one source of infos
+        info["arcs_welded"] = int(info["arcs_welded"])
         if rewards is not None:
             info["rewards"] = np.asarray(rewards, float).copy()
         return info

@@ -9,7 +9,6 @@ from pettingzoo import ParallelEnv
 from weldcell.actions import validate_forces
 from weldcell.envs._common import CellAdapter, time_limit_options
 from weldcell.errors import ActionError
-from weldcell.welding import WELDED
 
 
 class WeldCellParallelEnv(CellAdapter, ParallelEnv):
@@ -60,17 +59,16 @@ class WeldCellParallelEnv(CellAdapter, ParallelEnv):
 
     def robot_infos(self) -> dict[str, dict]:
         """Per agent: its arc (-1 free), arcs welded, obstacle/robot contact now, path length so far."""
-        c = self.task.cells  # cell 0 of the arrays, read directly
-        arcs = c.state.arc_status[0]
-        welded = int(np.count_nonzero(arcs == WELDED))
+        i = self.task.cells.infos()  # cell 0 of the one source of infos, per agent
+        welded = int(i["arcs_welded"][0])
         return {
             agent: {"arc": arc, "arcs_welded": welded, "obstacle_collision": hit_o, "robot_collision": hit_r, "path_length_m": path}
             for agent, arc, hit_o, hit_r, path in zip(
                 self.possible_agents,
-                c.state.robot_arc[0].tolist(),
-                c.obstacle_hit[0].tolist(),
-                c.robot_hit[0].tolist(),
-                c.path_length_m[0].tolist(),
+                i["robot_arc"][0].tolist(),
+                i["obstacle_collision"][0].tolist(),
+                i["robot_collision"][0].tolist(),
+                i["path_length_m"][0].tolist(),
             )
         }
 
