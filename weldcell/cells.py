@@ -102,7 +102,6 @@ class WeldCells:
         self.obstacle_centers, self.obstacle_radii = np.zeros((B, k, 2)), np.zeros((B, k))
         for b in range(B):
             self._read_layout(b, scene)
-        self.geometry = welding.ArcGeometry(self.arc_starts, self.arc_ends)
         self.observer = LocalObserver(
             self.arc_starts, self.arc_ends, self.robot_radii, self.obstacle_centers, self.obstacle_radii, cfg.sensing_radius_m
         )
@@ -110,7 +109,7 @@ class WeldCells:
         # Farthest a robot can get in one control step (per-axis speed limit, or the weld speed): beyond
         # this from anything it can touch or capture, a step needs no substep-by-substep look.
         self._reach_m = max(np.sqrt(2.0) * cfg.velocity_limit_mps, cfg.weld_speed_mps) * cfg.control_timestep_s
-        self._layout_changed()
+        self._derive_from_layout()  # the observer read the layout when it was built
         # Every observation entry is a position inside the walls, a difference of two (<= the workspace's
         # extent), a speed or a difference of speeds, a 0/1 flag, a progress in [0, 1] or a radius, so this
         # bounds them all with room to spare.
@@ -142,8 +141,12 @@ class WeldCells:
         self._layout_changed()
 
     def _layout_changed(self) -> None:
-        self.geometry = welding.ArcGeometry(self.arc_starts, self.arc_ends)
         self.observer.set_layout(self.arc_starts, self.arc_ends, self.robot_radii, self.obstacle_centers, self.obstacle_radii)
+        self._derive_from_layout()
+
+    def _derive_from_layout(self) -> None:
+        """The arrays the step derives from the layout arrays: arc geometry, contact distances, near thresholds."""
+        self.geometry = welding.ArcGeometry(self.arc_starts, self.arc_ends)
         # D_i + D_m and D_i + D_j of eq. (5), per cell: constant until the layout changes.
         self._obstacle_contact = rewards.obstacle_contact_distance(self.robot_radii, self.obstacle_radii)
         self._robot_contact = rewards.robot_contact_distance(self.robot_radii, self.others)
