@@ -26,6 +26,9 @@ import torch
 from weldcell.errors import CheckpointError
 
 
+_MASKS = ("acting", "next_acting")
+
+
 @dataclass
 class Batch:
     """A minibatch of S joint transitions as tensors (N robots)."""
@@ -33,7 +36,7 @@ class Batch:
     obs: torch.Tensor
     """Observations x = (o_1..o_N), shape (S, N, obs_dim)."""
     actions: torch.Tensor
-    """Actions a_1..a_N actually taken (with noise), shape (S, N, act_dim)."""
+    """Actions a_1..a_N as applied (with noise, clipped; zero for a welding robot), shape (S, N, act_dim)."""
     rewards: torch.Tensor
     """Per-robot rewards r_i, shape (S, N)."""
     next_obs: torch.Tensor
@@ -42,12 +45,21 @@ class Batch:
     """1.0 where x' is terminal (every arc welded): the TD target stops bootstrapping, shape (S,)."""
     truncated: torch.Tensor
     """1.0 where the time limit cut the episode after x'; the target still bootstraps, shape (S,)."""
+    acting: torch.Tensor | None = None
+    """1.0 where robot i's action was applied; 0.0 where it was welding (the env ignored it), shape (S, N); default all 1."""
+    next_acting: torch.Tensor | None = None
+    """1.0 where robot i's next action will be applied (it is not welding in x'), shape (S, N); default all 1."""
+
+    def __post_init__(self) -> None:
+        for name in _MASKS:
+            if getattr(self, name) is None:
+                setattr(self, name, torch.ones_like(self.rewards))
 
 
 class ReplayBuffer:
-    """Fixed-size ring buffer of (x, a, r, x', terminated, truncated)."""
+    """Fixed-size ring buffer of (x, a, r, x', terminated, truncated, acting)."""
 
-    _FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
+    _FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated", "acting", "next_acting")
 
     def __init__(self, capacity: int, n_agents: int, obs_dim: int, act_dim: int, seed: int | np.random.SeedSequence | None = None) -> None:
         self.capacity = int(capacity)
@@ -58,6 +70,8 @@ class ReplayBuffer:
         self.next_obs = np.zeros((capacity, n_agents, obs_dim), np.float32)
         self.terminated = np.zeros(capacity, np.float32)
         self.truncated = np.zeros(capacity, np.float32)
+        self.acting = np.ones((capacity, n_agents), np.float32)
+        self.next_acting = np.ones((capacity, n_agents), np.float32)
         self.position = 0
         """Row the next transition is written to."""
         self.size = 0
@@ -75,9 +89,14 @@ class ReplayBuffer:
         next_obs: np.ndarray,
         terminated: bool,
         truncated: bool,
+        acting: np.ndarray | None = None,
+        next_acting: np.ndarray | None = None,
     ) -> None:
-        """Store one joint transition; arrays are (N, obs_dim), (N, act_dim), (N,), (N, obs_dim)."""
-        self.add_batch(obs[None], actions[None], np.asarray(rewards)[None], next_obs[None], np.array([terminated]), np.array([truncated]))
+        """Store one joint transition; arrays are (N, obs_dim), (N, act_dim), (N,), (N, obs_dim), (N,), (N,) (default: all acting)."""
+        self.add_batch(
+            obs[None], actions[None], np.asarray(rewards)[None], next_obs[None], np.array([terminated]), np.array([truncated]),
+            None if acting is None else np.asarray(acting)[None], None if next_acting is None else np.asarray(next_acting)[None],
+        )
 
     def add_batch(
         self,
@@ -87,15 +106,24 @@ class ReplayBuffer:
         next_obs: np.ndarray,
         terminated: np.ndarray,
         truncated: np.ndarray,
+        acting: np.ndarray | None = None,
+        next_acting: np.ndarray | None = None,
     ) -> None:
-        """Store K joint transitions in order: (K, N, obs_dim), (K, N, act_dim), (K, N), (K, N, obs_dim), (K,), (K,).
+        """Store K joint transitions in order: (K, N, obs_dim), (K, N, act_dim), (K, N), (K, N, obs_dim), (K,), (K,), (K, N), (K, N).
+
+        ``acting`` marks the robots whose action the env applied, ``next_acting``
+        those whose next action it will apply (default: every robot).
 
         One fancy-indexed write per field; rows wrap around the ring, and of more
         than ``capacity`` rows only the last ``capacity`` stay (as K single adds would leave it).
         """
         k = len(obs)
-        fields = (obs, actions, rewards, next_obs, terminated, truncated)
-        shapes = (self.obs.shape[1:], self.actions.shape[1:], self.rewards.shape[1:], self.next_obs.shape[1:], (), ())
+        everyone = np.ones((k, self.n_agents), np.float32)
+        acting = everyone if acting is None else acting
+        next_acting = everyone if next_acting is None else next_acting
+        fields = (obs, actions, rewards, next_obs, terminated, truncated, acting, next_acting)
+        mask = self.acting.shape[1:]
+        shapes = (self.obs.shape[1:], self.actions.shape[1:], self.rewards.shape[1:], self.next_obs.shape[1:], (), (), mask, mask)
         for name, values, shape in zip(self._FIELDS, fields, shapes):
             if np.shape(values) != (k, *shape):
                 raise ValueError(f"replay buffer add_batch: {name} has shape {np.shape(values)}, expected {(k, *shape)}")
@@ -187,7 +215,10 @@ class ReplayBuffer:
         """
         try:
             with np.load(path, allow_pickle=False) as data:
-                arrays = {name: data[name] for name in self._FIELDS}  # reads and CRC-checks every array
+                # Reads and CRC-checks every array; a buffer saved before the masks existed counts every action as applied.
+                arrays = {name: data[name] for name in self._FIELDS if name in data.files or name not in _MASKS}
+                for name in _MASKS:
+                    arrays.setdefault(name, np.ones(arrays["rewards"].shape, np.float32))
                 rng_state = str(data["rng"])
                 generation = str(data["generation"]) if "generation" in data.files else None
                 position = int(data["position"]) if "position" in data.files else None

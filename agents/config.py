@@ -36,6 +36,10 @@ def _plain(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
+ALGOS = ("maddpg", "matd3")
+"""Learning algorithms of ``--algo``; MATD3 is MADDPG with TD3's twin critics (and, in its preset, delay and smoothing)."""
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything the MADDPG trainer needs, apart from the task and the scene."""
@@ -45,6 +49,10 @@ class TrainConfig:
     """Hidden layer widths of each actor (ReLU); the output is tanh, so actions lie in [-1, 1]."""
     critic_hidden: tuple[int, ...] = (256, 128, 64)
     """Hidden layer widths of each centralised critic (ReLU); the output is one linear unit."""
+
+    # --- algorithm ---
+    algo: str = "maddpg"
+    """maddpg: one centralised critic per robot (the paper); matd3: two per robot, bootstrapping from the smaller target (Ackermann et al. 2019)."""
 
     # --- MADDPG update (Algorithm 1, lines 10-17) ---
     actor_lr: float = 1e-3
@@ -79,8 +87,6 @@ class TrainConfig:
     """Target policy smoothing (as in TD3): std of Gaussian noise added to the target actions a'_k of line 12; 0 is off."""
     target_noise_clip: float = 0.5
     """The target-action noise is clipped to ±this before it is added (then the action to [-1, 1])."""
-    twin_critics: bool = False
-    """Clipped double-Q (as in TD3): two critics per robot, the TD target uses the smaller target value."""
     policy_delay: int = 1
     """Update the actors and the targets once every this many critic updates (TD3 uses 2)."""
 
@@ -141,6 +147,8 @@ class TrainConfig:
             value = getattr(self, f.name)
             if isinstance(value, float) and not math.isfinite(value):
                 raise OptionError(f"train option {_flag(f.name)} {_plain(value)}: must be a finite number")
+        if self.algo not in ALGOS:
+            raise OptionError(f"train option --algo {self.algo!r} is unknown; choose one of {', '.join(ALGOS)}")
         checks = {
             "gamma": (0.0 <= self.gamma <= 1.0, "a number in [0, 1]"),
             "tau": (0.0 < self.tau <= 1.0, "a number in (0, 1]"),
@@ -178,6 +186,11 @@ class TrainConfig:
             if not ok:
                 raise OptionError(f"train option {_flag(name)} {_plain(getattr(self, name))} is out of range: give {allowed}")
 
+    @property
+    def critic_heads(self) -> int:
+        """Critics per robot: 2 for MATD3's clipped double-Q, else 1."""
+        return 2 if self.algo == "matd3" else 1
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (tuples become lists)."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
@@ -186,6 +199,9 @@ class TrainConfig:
     def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
         """Inverse of :meth:`to_dict`; unknown keys raise an OptionError naming them."""
         names = {f.name: f for f in dataclasses.fields(cls)}
+        data = dict(data)
+        if "twin_critics" in data:  # run folders from before --algo: twin critics were MATD3's clipped double-Q
+            data.setdefault("algo", "matd3" if data.pop("twin_critics") else "maddpg")
         unknown = sorted(set(data) - set(names))
         if unknown:
             raise OptionError(f"train config has unknown option(s) {', '.join(unknown)}; remove them")
@@ -239,7 +255,12 @@ FAST = dataclasses.replace(
     checkpoint_every_episodes=10,
 )
 
-PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST}
+# MATD3 (Ackermann et al. 2019): the fast preset plus TD3's other two parts: twin critics per
+# robot with the smaller target value (clipped double-Q) and actors and targets updated every
+# second critic step (the target policy smoothing is already in fast).
+MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2)
+
+PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
 """Named presets selectable with ``weldcell train --preset``."""
 
 DEFAULT_PRESET = "fast"
@@ -255,4 +276,4 @@ def get_preset(name: str) -> TrainConfig:
         ) from None
 
 
-__all__ = ["TrainConfig", "PRESETS", "PAPER", "FAST", "DEFAULT_PRESET", "get_preset"]
+__all__ = ["TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "DEFAULT_PRESET", "get_preset"]

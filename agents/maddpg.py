@@ -77,7 +77,7 @@ class MADDPG:
         self.device = torch.device(device)
         n = n_agents
         self.actors = Actors(n, obs_dim, act_dim, config.actor_hidden).to(self.device)
-        heads = 2 if config.twin_critics else 1
+        heads = config.critic_heads
         self.critics = Critics(n, n * obs_dim, n * act_dim, config.critic_hidden, heads).to(self.device)
         self.target_actors = copy.deepcopy(self.actors).requires_grad_(False)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
@@ -119,7 +119,7 @@ class MADDPG:
         """L(θ_i) = mean_j (y^j - Q_i(x^j, a^j))² for every robot i -> (N,) (lines 12-13)."""
         with torch.no_grad():
             # With twin critics the smaller of the two target values (clipped double-Q).
-            next_q = self.target_critics(b.next_obs.flatten(2), self.target_actions(b.next_obs)).min(dim=0).values
+            next_q = self.target_critics(b.next_obs.flatten(2), self.target_actions(b.next_obs, b.next_acting)).min(dim=0).values
             # r_i of robot i's own minibatch, or the team's mean reward for every critic.
             rewards = b.rewards.mean(dim=2).expand(self.n_agents, -1) if self.config.shared_reward else self._own(b.rewards)
             rewards = self.config.reward_scale * rewards
@@ -135,14 +135,21 @@ class MADDPG:
         """
         pre = self.actors.pre_activation(self._own(b.obs))  # (N, S, act_dim)
         actions = torch.where(self._own_slot, torch.tanh(pre).unsqueeze(2), b.actions)  # (N, S, N, act_dim)
-        loss = -self.critics(b.obs.flatten(2), actions.flatten(2))[0].mean(dim=1)  # the first head
+        q = self.critics(b.obs.flatten(2), actions.flatten(2))[0]  # the first head, (N, S)
+        # A welding robot's action is ignored by the env: those samples carry no gradient for its actor.
+        acting = self._own(b.acting)
+        loss = -(q * acting).sum(dim=1) / acting.sum(dim=1).clamp(min=1.0)
         if self.config.actor_action_l2 > 0.0:
             loss = loss + self.config.actor_action_l2 * pre.pow(2).mean(dim=(1, 2))
         return loss
 
     @torch.no_grad()
-    def target_actions(self, next_obs: torch.Tensor) -> torch.Tensor:
-        """a'_k = μ'_k(o'_k) for every robot k: next_obs (M, S, N, obs_dim) -> (M, S, N*act_dim) (line 12)."""
+    def target_actions(self, next_obs: torch.Tensor, next_acting: torch.Tensor | None = None) -> torch.Tensor:
+        """a'_k = μ'_k(o'_k) for every robot k: next_obs (M, S, N, obs_dim) -> (M, S, N*act_dim) (line 12).
+
+        ``next_acting`` (M, S, N) zeroes a'_k of a robot welding in x': the env
+        will ignore its action, and D stores zero for such actions too.
+        """
         m, s, n, d = next_obs.shape
         per_robot = next_obs.permute(2, 0, 1, 3).reshape(n, m * s, d)  # robot k's observations in row k
         actions = self.target_actors(per_robot).reshape(n, m, s, self.act_dim)
@@ -150,7 +157,10 @@ class MADDPG:
             clip = self.config.target_noise_clip
             noise = (torch.randn_like(actions) * self.config.target_noise_std).clamp(-clip, clip)
             actions = (actions + noise).clamp(-1.0, 1.0)
-        return actions.permute(1, 2, 0, 3).flatten(2)
+        actions = actions.permute(1, 2, 0, 3)  # (M, S, N, act_dim)
+        if next_acting is not None:
+            actions = actions * next_acting.unsqueeze(-1)
+        return actions.flatten(2)
 
     def _own(self, t: torch.Tensor) -> torch.Tensor:
         """Robot i's entry of robot i's minibatch: (M, S, N, ...) -> (N, S, ...)."""

@@ -83,6 +83,8 @@ from weldcell.task import TaskConfig
 
 EVAL_SEED = 1_000_000
 """Reset seeds of the evaluations during training (fixed, so scores compare across checkpoints)."""
+EVAL_MAX_CELLS = 32
+"""At most this many evaluation episodes run side by side (more run in turns)."""
 
 
 @dataclass
@@ -140,7 +142,7 @@ def estimate_memory(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: i
     """Bytes a run will allocate: replay buffer, networks (+ targets, gradients, Adam), one update's tensors."""
     n, f32 = n_agents, 4
     per_transition = (2 * n * obs_dim + n * act_dim + n + 2) * f32
-    heads = 2 if config.twin_critics else 1
+    heads = config.critic_heads
     joint_in = n * (obs_dim + act_dim)
     params = n * _mlp_params(obs_dim, config.actor_hidden, act_dim) + heads * n * _mlp_params(joint_in, config.critic_hidden, 1)
     batches = n if config.sample_per_agent else 1
@@ -312,11 +314,15 @@ class Trainer:
         # No autoreset: every episode of a round is reset with its own seed, as in weldcell.rollout.
         self.env = weldcell.vector_env(self.scene, num_envs=self.num_envs, autoreset_mode="disabled", **train_options)
         """The B training cells (``autoreset_mode="disabled"``)."""
-        self.eval_env = weldcell.parallel_env(self.scene, **options)
-        self.agents = list(self.eval_env.possible_agents)
+        # Evaluation runs every episode of an evaluation side by side (one batched actor call per step).
+        self.eval_env = weldcell.vector_env(
+            self.scene, num_envs=min(config.eval_episodes, EVAL_MAX_CELLS), autoreset_mode="disabled", **options
+        )
+        """The evaluation cells: the task as given (no training-only shaping)."""
+        self.agents = [robot.name for robot in self.eval_env.scenes[0].robots]
         n = len(self.agents)
-        self.obs_dim = int(np.prod(self.eval_env.observation_space(self.agents[0]).shape))
-        self.act_dim = int(np.prod(self.eval_env.action_space(self.agents[0]).shape))
+        self.obs_dim = int(self.eval_env.single_observation_space.shape[-1])
+        self.act_dim = int(self.eval_env.single_action_space.shape[-1])
         if self.env.single_observation_space.shape != (n, self.obs_dim):
             raise OptionError(f"{self.scene}: the training cells observe {self.env.single_observation_space.shape}, the evaluation env {(n, self.obs_dim)}")
         # Before anything large is allocated: a huge scene must fail here, in one line.
@@ -604,16 +610,19 @@ class Trainer:
     # --- evaluation -----------------------------------------------------------
 
     def evaluate_now(self) -> tuple[dict[str, Any], bool]:
-        """Evaluate the deterministic actors; write best.pt if this is the best score so far."""
+        """Evaluate the deterministic actors on every evaluation episode; write best.pt if this is the best score so far.
+
+        Every evaluation runs in full (no early stop), so eval.csv and TensorBoard
+        hold the policy's real score at every checkpoint, good or bad.
+        """
         policy = MADDPGPolicy(self.learner.actors, self.agents, self.obs_dim, self.device, "training")
         # An interrupt may cut the rollouts short: the evaluation is then redone on resume (pending_eval).
         self.pending_eval = True
         with self._interruptible():
-            metrics = evaluate(self.eval_env, policy, self.config.eval_episodes, seed=EVAL_SEED, stop_when=self._cannot_beat_best).metrics
+            metrics = evaluate(self.eval_env, policy, self.config.eval_episodes, seed=EVAL_SEED).metrics
         self.pending_eval = False
         current = score(metrics)
-        complete = metrics["episodes"] == self.config.eval_episodes
-        improved = complete and (self.best_score is None or current > self.best_score)
+        improved = self.best_score is None or current > self.best_score
         if improved:
             self.best_score, self.best_metrics = current, {**metrics, "episode": self.episode}
             save_checkpoint(self.ckpt_dir / "best.pt", self._payload())
@@ -621,14 +630,6 @@ class Trainer:
         row.update(episode=self.episode, episodes=metrics["episodes"], best=int(improved))
         self._append_csv("eval.csv", self.EVAL_FIELDS, row)
         return metrics, improved
-
-    def _cannot_beat_best(self, results: list) -> bool:
-        # The score's first key is the success rate: once a checkpoint has more
-        # failures than the best one had, it cannot win, so stop evaluating it.
-        if self.best_score is None:
-            return False
-        failures = sum(not r.success for r in results)
-        return failures > (1.0 - self.best_score[0]) * self.config.eval_episodes + 1e-9
 
     # --- the loop (Algorithm 1) -------------------------------------------------
 
@@ -659,8 +660,13 @@ class Trainer:
 
         def store_and_update(obs, actions, rewards, next_obs, terminated, truncated, live) -> None:
             reward = rewards.astype(np.float32)
-            actions = actions.astype(np.float32)
-            self.buffer.add_batch(obs[live], actions[live], reward[live], next_obs[live], terminated[live], truncated[live])  # line 8
+            # What the env applied, not the policy's noisy output: a welding robot's action is ignored (zero),
+            # and its row is marked, so its critic sees the true joint action and its actor gets no gradient there.
+            applied = self.env.applied_actions.astype(np.float32)
+            acting, next_acting = (~self.env.ignored_actions).astype(np.float32), (~self.env.welding).astype(np.float32)
+            self.buffer.add_batch(
+                obs[live], applied[live], reward[live], next_obs[live], terminated[live], truncated[live], acting[live], next_acting[live]
+            )  # line 8
             before = self.env_steps
             self.env_steps += int(live.sum())
             due = self.env_steps // cfg.update_every_steps - before // cfg.update_every_steps
@@ -784,9 +790,8 @@ class Trainer:
     def _evaluate_and_report(self, writer: Any, bar: Any) -> None:
         cfg = self.config
         metrics, improved = self.evaluate_now()
-        if metrics["episodes"] == cfg.eval_episodes:  # a cut-short evaluation is not comparable
-            for key in ("completion_rate", "obstacle_free_rate", "success_rate", "robot_contact_free_rate", "makespan_steps_censored_mean"):
-                writer.add_scalar(f"eval/{key}", metrics[key], self.episode)
+        for key in ("completion_rate", "obstacle_free_rate", "success_rate", "robot_contact_free_rate", "makespan_steps_censored_mean"):
+            writer.add_scalar(f"eval/{key}", metrics[key], self.episode)
         makespan = metrics["makespan_steps_mean"]
         bar.write(
             f"eval @ {self.episode}: success {metrics['success_rate']:.0%} (completion "

@@ -91,7 +91,7 @@ def test_shared_reward_gives_every_critic_the_team_mean():
 
 
 def test_twin_critics_bootstrap_from_the_smaller_target():
-    learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, gamma=0.5, twin_critics=True))
+    learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, gamma=0.5, algo="matd3"))
     _constant(learner.target_critics, [4.0, 4.0, 2.0, 6.0])  # head 0: (4, 4), head 1: (2, 6)
     _constant(learner.critics, [0.0, 0.0, 1.0, 1.0])
     batch = _batch()

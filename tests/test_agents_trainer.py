@@ -94,8 +94,8 @@ def test_training_reward_shaping_reaches_only_the_training_env(tmp_path, scene):
     trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
     assert trainer.env.config.clearance_margin_m == 0.03
     assert trainer.env.config.idle_motion_penalty == 0.5
-    assert trainer.eval_env.task.config.clearance_margin_m == TASK.get("clearance_margin_m", 0.0)
-    assert trainer.eval_env.task.config.idle_motion_penalty == TASK.get("idle_motion_penalty", 0.0)
+    assert trainer.eval_env.config.clearance_margin_m == TASK.get("clearance_margin_m", 0.0)
+    assert trainer.eval_env.config.idle_motion_penalty == TASK.get("idle_motion_penalty", 0.0)
 
 
 # --- B cells side by side (num_envs) ---------------------------------------------------------

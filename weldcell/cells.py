@@ -183,6 +183,11 @@ class WeldCells:
         """(B,) control steps since each cell's reset."""
         self.is_welding = np.zeros((B, n), bool)
         """(B, n) robot i is welding (sa(i, t) of eq. 4), after the last step."""
+        self.applied_forces = np.zeros((B, n, 2))
+        """(B, n, 2) the forces of the last step: the actions clipped to [-1, 1], zero for the robots that welded."""
+        self._nobody = np.zeros((B, n), bool)
+        self.ignored_actions = self._nobody
+        """(B, n) the robots whose action the last step ignored: they were welding when it began."""
         self.terminated = np.zeros(B, bool)
         """(B,) every arc of the cell is welded (a real terminal state)."""
         self._weld_changed = True  # someone started or finished welding (or a cell reset) since it was last read
@@ -283,6 +288,8 @@ class WeldCells:
         # and they are heavy, so nobody drives through them.
         if self._any_welding:
             u[self.is_welding] = 0.0
+        self.applied_forces = u
+        self.ignored_actions = self.is_welding.copy() if self._any_welding else self._nobody
         self.physics.set_forces(u)
         if self._weld_changed:
             self.physics.set_welding(self.is_welding)

@@ -181,6 +181,31 @@ class WeldVectorEnv(gymnasium.vector.VectorEnv):
         self._obs = obs
         return obs.copy(), rewards, terminated, truncated, infos
 
+    @property
+    def applied_actions(self) -> np.ndarray:
+        """(B, n, 2) what the last step applied: the actions clipped to [-1, 1], zero for robots that were welding.
+
+        A welding robot's action is ignored (it rides its seam, assumption 1); a
+        learner stores these, not its own noisy outputs, as the actions taken.
+        """
+        if not self._started:
+            raise ActionError("applied_actions before reset(); call reset() and step() first")
+        return self.cells.applied_forces
+
+    @property
+    def ignored_actions(self) -> np.ndarray:
+        """(B, n) bool: the robots whose action the last step ignored (welding when it began)."""
+        if not self._started:
+            raise ActionError("ignored_actions before reset(); call reset() and step() first")
+        return self.cells.ignored_actions
+
+    @property
+    def welding(self) -> np.ndarray:
+        """(B, n) bool: the robots welding now; the next step ignores their actions."""
+        if not self._started:
+            raise ActionError("welding before reset(); call reset() first")
+        return self.cells.is_welding
+
     def state(self) -> np.ndarray:
         """(B, n * obs_dim): every robot's local observation, concatenated in robot order (centralised critics)."""
         if self._obs is None:
