@@ -185,6 +185,8 @@ class WeldCells:
         """(B, n) robot i is welding (sa(i, t) of eq. 4), after the last step."""
         self.applied_forces = np.zeros((B, n, 2))
         """(B, n, 2) the forces of the last step: the actions clipped to [-1, 1], zero for the robots that welded."""
+        self.potential = np.zeros((B, n))
+        """(B, n) Φ of eq. (4) at the current state (with distance_potential_gamma > 0): minus the distance to the nearest claimable start."""
         self._nobody = np.zeros((B, n), bool)
         self.ignored_actions = self._nobody
         """(B, n) the robots whose action the last step ignored: they were welding when it began."""
@@ -242,6 +244,10 @@ class WeldCells:
         self._claimable = None  # r_w and the claimable arcs are computed again
         self._any_welding = bool(self.is_welding.any())
         self.proximity = self.observer.proximity(self.positions, self.velocities)
+        if self.config.distance_potential_gamma > 0.0:  # Φ(s_0) of eq. (4), for the first step's shaping
+            start = rewards.distance_reward(self.proximity.d_start, self.is_welding, welding.claimable(self.state))
+            self.potential = fresh(self.potential, 0.0)
+            self.potential[cells] = start[cells]
         self._clock = time.perf_counter()
 
     def _jittered_starts(self, b: int) -> np.ndarray:
@@ -408,6 +414,8 @@ class WeldCells:
             self._r_w, self._claimable = rewards.welding_reward(is_welding), welding.claimable(state)
         r_w, claimable = self._r_w, self._claimable
         r_d = rewards.distance_reward(prox.d_start, is_welding, claimable)
+        if cfg.distance_potential_gamma > 0.0:  # r_d as potential-based shaping: γΦ(s') - Φ(s), Φ = eq. (4)
+            r_d, self.potential = rewards.potential_shaping(r_d, self.potential, cfg.distance_potential_gamma), r_d
         if cfg.idle_motion_penalty > 0.0:
             speed = np.hypot(self.velocities[..., 0], self.velocities[..., 1])
             r_d = r_d + rewards.idle_motion_reward(speed, is_welding, claimable, cfg.idle_motion_penalty)
@@ -470,7 +478,9 @@ class WeldCells:
 
     # --- one cell's state, for copies of the single envs ------------------------------------
 
-    _CELL_FIELDS = ("positions", "velocities", "path_length_m", "obstacle_hit", "robot_hit", "rewards", "finished_arc", "captured_arc", "steps")
+    _CELL_FIELDS = (
+        "positions", "velocities", "path_length_m", "obstacle_hit", "robot_hit", "rewards", "finished_arc", "captured_arc", "steps", "potential",
+    )
 
     def cell_state(self, b: int) -> dict:
         """Everything of cell ``b`` but its physics state, as plain arrays (pickling the single envs)."""

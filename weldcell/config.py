@@ -38,6 +38,11 @@ class TaskConfig:
     reported metric always use the exact contact test."""
     idle_motion_penalty: float = 0.0
     """r_d (eq. 4) of a free robot once no arc is claimable becomes -this * its speed (m/s) instead of 0; 0 is the paper."""
+    distance_potential_gamma: float = 0.0
+    """0 is the paper: r_d (eq. 4) is Φ(s') = minus the distance to the nearest claimable start, every step. A value
+    γ in (0, 1] pays it as potential-based shaping instead, γΦ(s') - Φ(s) (Ng et al. 1999), which leaves the best
+    policy of the welding and collision rewards unchanged: a robot no longer gains by waiting outside its capture
+    disc until the others have claimed the remaining arcs. Set γ to the learner's discount; a training option."""
     velocity_limit_mps: float = 1.0
     """Per-axis speed limit of eq. (1)."""
     team_reward: bool = False
@@ -65,6 +70,8 @@ class TaskConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise OptionError(f"{name}={_plain(value)}: must be a positive number")
+        if not (isinstance(self.distance_potential_gamma, (int, float)) and 0.0 <= self.distance_potential_gamma <= 1.0):
+            raise OptionError(f"distance_potential_gamma={_plain(self.distance_potential_gamma)}: must be a number in [0, 1] (0 is the paper's r_d)")
         for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m", "idle_motion_penalty"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):

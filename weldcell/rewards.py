@@ -51,6 +51,17 @@ def distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndar
     return np.where(welding | (nearest == np.inf), 0.0, -nearest)
 
 
+def potential_shaping(potential_next: np.ndarray, potential: np.ndarray, gamma: float) -> np.ndarray:
+    """γΦ(s') - Φ(s): potential-based shaping (Ng, Harada & Russell 1999), elementwise.
+
+    With Φ = eq. (4)'s value (:func:`distance_reward`) it replaces r_d in training
+    (task option ``distance_potential_gamma``): summed over an episode it telescopes,
+    so it guides robots to the nearest claimable start without changing which
+    policy is best for the welding and collision rewards.
+    """
+    return gamma * potential_next - potential
+
+
 def idle_motion_reward(speed: np.ndarray, welding: np.ndarray, claimable: np.ndarray, penalty: float) -> np.ndarray:
     """Optional extension of eq. (4): -penalty * speed for a free robot once no arc is claimable.
 
