@@ -1,9 +1,12 @@
-"""Learner configuration and the two presets (``paper`` and ``fast``).
+"""Learner configuration and the presets (``paper``, ``fast``, ``matd3``).
 
 One flat dataclass, :class:`TrainConfig`, holds every learner and trainer
 setting; the CLI generates its ``--flags`` from it, so each default is written
 once, here. Task options (reward weights, capture radius, ...) live in
 ``weldcell.task.TaskConfig`` and are stored beside this in a run's config.
+A preset may also shape the training env's task (:data:`TRAIN_TASK_OVERRIDES`,
+data, not TrainConfig fields): the CLI builds the training and the evaluation
+task once, from the user's flags, and hands both to the trainer.
 
 Why each ``fast`` value differs from ``paper`` is written next to it in
 :data:`PRESETS` and in ``docs/learner.md``.
@@ -13,7 +16,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 from weldcell.errors import OptionError
@@ -77,10 +82,6 @@ class TrainConfig:
     """Rewards are multiplied by this before they enter the TD target (returns are logged unscaled)."""
     shared_reward: bool = False
     """Every critic learns the mean of all robots' rewards (a team reward) instead of its own r_i (line 12)."""
-    train_clearance_margin_m: float = 0.0
-    """Safety margin of r_c in the training env only (task option clearance_margin_m); evaluation uses the task as given."""
-    train_idle_motion_penalty: float = 0.0
-    """Penalty per m/s of an idle robot's speed in the training env only (task option idle_motion_penalty)."""
     actor_action_l2: float = 0.0
     """Weight of a penalty on the actor's squared output, which keeps tanh out of saturation; 0 is off."""
     target_noise_std: float = 0.0
@@ -168,8 +169,6 @@ class TrainConfig:
             "reward_scale": (self.reward_scale > 0.0, "a number > 0 (a negative scale turns penalties into rewards)"),
             "actor_action_l2": (self.actor_action_l2 >= 0.0, "a number >= 0"),
             "target_noise_std": (self.target_noise_std >= 0.0, "a number >= 0"),
-            "train_clearance_margin_m": (self.train_clearance_margin_m >= 0.0, "a number >= 0"),
-            "train_idle_motion_penalty": (self.train_idle_motion_penalty >= 0.0, "a number >= 0 (it is a penalty)"),
             "target_noise_clip": (self.target_noise_clip >= 0.0, "a number >= 0"),
             # Adam with a learning rate above 1 diverges on any of our networks.
             "actor_lr": (0.0 < self.actor_lr <= MAX_LEARNING_RATE, f"a learning rate in (0, {MAX_LEARNING_RATE:g}]"),
@@ -202,6 +201,8 @@ class TrainConfig:
         data = dict(data)
         if "twin_critics" in data:  # run folders from before --algo: twin critics were MATD3's clipped double-Q
             data.setdefault("algo", "matd3" if data.pop("twin_critics") else "maddpg")
+        for old in LEGACY_TRAIN_TASK_OPTIONS:  # run folders from before train_task: agents.run_folder.saved_tasks reads them
+            data.pop(old, None)
         unknown = sorted(set(data) - set(names))
         if unknown:
             raise OptionError(f"train config has unknown option(s) {', '.join(unknown)}; remove them")
@@ -231,12 +232,6 @@ FAST = dataclasses.replace(
     # this cut the checkpoint-to-checkpoint swings of the evaluation.
     target_noise_std=0.2,
     target_noise_clip=0.5,
-    # r_c (eq. 5) fires only at contact, so the cheapest path grazes an obstacle's
-    # tangent and the start jitter decides whether it touches: seed 1 touched in
-    # 8 % of evaluation episodes without a margin. Penalising the last 3 cm
-    # before contact (training env only; the planner keeps the same margin)
-    # brought it to 4 %, with a shorter makespan.
-    train_clearance_margin_m=0.03,
     # N(0,1) noise on a [-1,1] force swamps the policy; start at 0.5 and decay
     # linearly to 0.05 by episode 300, so the last third of the run looks like
     # the deterministic evaluation.
@@ -263,6 +258,31 @@ MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2)
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
 """Named presets selectable with ``weldcell train --preset``."""
 
+# The task options of the training env only (weldcell.config.TaskConfig fields); the evaluation env,
+# which picks the best checkpoint, and every reported metric use the task as the user gave it.
+FAST_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
+    # r_c (eq. 5) fires only at contact, so the cheapest path grazes an obstacle's
+    # tangent and the start jitter decides whether it touches: seed 1 touched in
+    # 8 % of evaluation episodes without a margin. Penalising the last 3 cm
+    # before contact (the planner keeps the same margin) brought it to 4 %, with
+    # a shorter makespan.
+    "clearance_margin_m": 0.03,
+    # r_d (eq. 4) as potential-based shaping, which leaves the best policy unchanged: a robot
+    # no longer gains by waiting outside its capture disc. γ is the preset's discount (0.95).
+    "distance_potential_gamma": 0.95,
+})
+
+TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": FAST_TRAIN_TASK}
+"""Each preset's training-only task options. ``weldcell train`` builds the training task from the user's
+task flags and these, for every option the user did not give (an explicit flag wins); the evaluation task
+is the user's task flags alone. The learner itself (``agents.trainer.Trainer``) takes both tasks built."""
+
+LEGACY_TRAIN_TASK_OPTIONS: dict[str, str] = {
+    "train_clearance_margin_m": "clearance_margin_m",
+    "train_idle_motion_penalty": "idle_motion_penalty",
+}
+"""TrainConfig fields of run folders from before the training task -> the task option each raised in the training env."""
+
 DEFAULT_PRESET = "fast"
 
 
@@ -276,4 +296,13 @@ def get_preset(name: str) -> TrainConfig:
         ) from None
 
 
-__all__ = ["TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "DEFAULT_PRESET", "get_preset"]
+def train_task_options(preset: str, given: dict[str, Any]) -> dict[str, Any]:
+    """The training env's task options: the preset's training-only overrides, then the options the user gave (which win)."""
+    get_preset(preset)  # an unknown name: the same refusal
+    return {**TRAIN_TASK_OVERRIDES[preset], **given}
+
+
+__all__ = [
+    "TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "DEFAULT_PRESET", "get_preset",
+    "TRAIN_TASK_OVERRIDES", "train_task_options",
+]

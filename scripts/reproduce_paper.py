@@ -37,8 +37,9 @@ sys.path.insert(0, str(ROOT))
 
 import weldcell  # noqa: E402
 from agents import load_policy  # noqa: E402
-from agents.config import get_preset  # noqa: E402
+from agents.config import get_preset, train_task_options  # noqa: E402
 from agents.trainer import Trainer  # noqa: E402
+from weldcell.config import TaskConfig  # noqa: E402
 from weldcell.evaluation import evaluate  # noqa: E402
 from weldcell.plotting import plot_reward_curves, plot_trajectories, read_returns  # noqa: E402
 from weldcell.policies import make_policy  # noqa: E402
@@ -60,7 +61,9 @@ def train_run(out: Path, preset: str, weights: str, seed: int, episodes: int | N
     if episodes is not None:
         config = dataclasses.replace(config, episodes=episodes)
     resume = (out / "checkpoints" / "latest.pt").exists()
-    trainer = Trainer(config, scene, task, out, resume=resume, preset=preset)
+    # Evaluation on the task as given; training adds the preset's training-only task options.
+    train_task, eval_task = TaskConfig(**train_task_options(preset, task)), TaskConfig(**task)
+    trainer = Trainer(config, scene, train_task=train_task, eval_task=eval_task, run_dir=out, resume=resume, preset=preset)
     print(f"== training {out.name} on {scene}: preset {preset}, weights {weights} {WEIGHT_PRESETS[weights]}, seed {seed}")
     result = trainer.train(progress=sys.stderr.isatty())
     if result.interrupted:

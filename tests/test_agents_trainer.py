@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 
 import pytest
 
-from agents.config import FAST
+from agents.checkpoint import load_checkpoint
+from agents.config import FAST, TrainConfig
+from agents.run_folder import saved_tasks
 from agents.trainer import Trainer
 from conftest import TWO_ARCS, TWO_ROBOTS, cell_xml
+from weldcell.config import TaskConfig
 from weldcell.errors import CheckpointError, OptionError
 
 TINY = dataclasses.replace(
@@ -89,13 +93,33 @@ def test_a_new_run_refuses_an_existing_folder_and_resume_needs_one(tmp_path, sce
         Trainer(TINY, scene, TASK, tmp_path / "empty", resume=True, log=quiet)
 
 
-def test_training_reward_shaping_reaches_only_the_training_env(tmp_path, scene):
-    config = dataclasses.replace(TINY, train_clearance_margin_m=0.03, train_idle_motion_penalty=0.5)
-    trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
-    assert trainer.env.config.clearance_margin_m == 0.03
-    assert trainer.env.config.idle_motion_penalty == 0.5
-    assert trainer.eval_env.config.clearance_margin_m == TASK.get("clearance_margin_m", 0.0)
-    assert trainer.eval_env.config.idle_motion_penalty == TASK.get("idle_motion_penalty", 0.0)
+def test_the_training_task_reaches_only_the_training_env_and_both_are_saved(tmp_path, scene):
+    train_task = TaskConfig(**TASK, clearance_margin_m=0.03, idle_motion_penalty=0.5, distance_potential_gamma=0.95)
+    trainer = Trainer(TINY, scene, train_task, tmp_path / "run", eval_task=TaskConfig(**TASK), log=quiet)
+    assert trainer.env.config.clearance_margin_m == 0.03 and trainer.env.config.idle_motion_penalty == 0.5
+    assert trainer.env.config.distance_potential_gamma == 0.95
+    assert trainer.eval_env.config == TaskConfig(**TASK)
+    trainer.train(episodes=2, progress=False)
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["train_task"]["clearance_margin_m"] == 0.03 and saved["task"]["clearance_margin_m"] == 0.0
+    assert saved_tasks(saved) == (train_task, TaskConfig(**TASK))
+    checkpoint = load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt")
+    assert checkpoint["train_task"] == saved["train_task"] and checkpoint["task"] == saved["task"]
+
+
+def test_a_plain_dict_of_task_options_is_both_tasks(tmp_path, scene):
+    trainer = Trainer(TINY, scene, TASK, tmp_path / "run", log=quiet)
+    assert trainer.train_task is trainer.eval_task and trainer.env.config == trainer.eval_env.config == TaskConfig(**TASK)
+    trainer.close()
+
+
+def test_an_old_run_folder_resumes_with_its_training_task(tmp_path):
+    # Before train_task was stored: the trainer raised the task by TrainConfig's train_* options with max().
+    legacy = {"train": {**TINY.to_dict(), "train_clearance_margin_m": 0.03, "train_idle_motion_penalty": 0.0}, "task": TASK}
+    assert TrainConfig.from_dict(legacy["train"]) == TINY
+    train_task, eval_task = saved_tasks(legacy)
+    assert train_task == TaskConfig(**TASK, clearance_margin_m=0.03) and eval_task == TaskConfig(**TASK)
+    assert saved_tasks({"train": TINY.to_dict(), "task": TASK}) == (TaskConfig(**TASK), TaskConfig(**TASK))
 
 
 # --- B cells side by side (num_envs) ---------------------------------------------------------

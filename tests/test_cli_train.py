@@ -117,6 +117,42 @@ def test_resume_continues_the_episode_count_and_refuses_new_options(tmp_path, sc
     assert code == 2 and "--resume" in err
 
 
+def test_the_preset_shapes_only_the_training_task_and_an_explicit_flag_wins(tmp_path, scene, capsys):
+    from agents.config import TRAIN_TASK_OVERRIDES
+
+    run = tmp_path / "fast"
+    assert cli(capsys, "train", "--scene", str(scene), "--episodes", "1", "--out", str(run), *TINY)[0] == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["preset"] == "fast" and config["task"]["clearance_margin_m"] == 0.0 and config["task"]["distance_potential_gamma"] == 0.0
+    assert {k: config["train_task"][k] for k in TRAIN_TASK_OVERRIDES["fast"]} == dict(TRAIN_TASK_OVERRIDES["fast"])
+    run = tmp_path / "explicit"
+    flags = ("--task-clearance-margin-m", "0", "--task-start-jitter-m", "0.02")
+    assert cli(capsys, "train", "--scene", str(scene), "--episodes", "1", "--out", str(run), *flags, *TINY)[0] == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["train_task"]["clearance_margin_m"] == 0.0 and config["train_task"]["distance_potential_gamma"] == 0.95
+    assert config["task"]["start_jitter_m"] == config["train_task"]["start_jitter_m"] == 0.02
+    # A run folder from before train_task resumes on its task (no training-only options were recorded).
+    del config["train_task"]
+    (run / "config.json").write_text(json.dumps(config))
+    code, out, _ = cli(capsys, "train", "--out", str(run), "--resume", "--episodes", "2", "--no-progress")
+    assert code == 0 and "replay buffer restored" in out
+    assert json.loads((run / "config.json").read_text())["train_task"] == config["task"]
+    code, _, err = cli(capsys, "train", "--out", str(run), "--resume", "--preset", "paper", "--episodes", "3")
+    assert code == 2 and "--preset" in err and err.count("\n") == 1
+
+
+def test_algo_matd3_without_a_preset_takes_the_matd3_preset(tmp_path, scene, capsys):
+    run = tmp_path / "m3"
+    assert cli(capsys, "train", "--scene", str(scene), "--algo", "matd3", "--episodes", "1", "--out", str(run), *TINY)[0] == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["preset"] == "matd3" and config["train"]["algo"] == "matd3" and config["train"]["policy_delay"] == 2
+    run = tmp_path / "paper_m3"  # an explicit preset stays; --algo sets only the algorithm
+    assert cli(capsys, "train", "--scene", str(scene), "--preset", "paper", "--algo", "matd3", "--episodes", "1", "--out", str(run), *TINY)[0] == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["preset"] == "paper" and config["train"]["algo"] == "matd3" and config["train"]["policy_delay"] == 1
+    assert config["train_task"] == config["task"]  # paper has no training-only task options
+
+
 def test_num_envs_trains_cells_side_by_side_and_refuses_zero_or_negative(tmp_path, scene, capsys):
     for bad in ("0", "-2"):
         code, _, err = cli(capsys, "train", "--scene", str(scene), "--out", str(tmp_path / f"bad{bad}"), "--num-envs", bad, *TINY)

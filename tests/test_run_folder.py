@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-import agents.trainer as trainer_module
+import agents.memory as memory_module
+import agents.run_folder as run_folder_module
 from agents.checkpoint import load_checkpoint
 from agents.config import FAST
 from agents.trainer import Trainer, check_memory, estimate_memory
@@ -162,17 +163,17 @@ def test_a_save_cut_between_buffer_and_checkpoint_resumes_from_the_matching_buff
     Trainer(TINY, scene, TASK, run, log=quiet).train(episodes=2, progress=False)
     trainer = Trainer(TINY, scene, TASK, run, resume=True, log=quiet)
 
-    real_save = trainer_module.save_checkpoint
+    real_save = run_folder_module.save_checkpoint
 
     def die_before_latest(path, payload):
         if Path(path).name == "latest.pt":
             raise SystemExit("killed between buffer.npz and latest.pt")
         return real_save(path, payload)
 
-    monkeypatch.setattr(trainer_module, "save_checkpoint", die_before_latest)
+    monkeypatch.setattr(run_folder_module, "save_checkpoint", die_before_latest)
     with pytest.raises(SystemExit):
         trainer.train(progress=False)  # dies at the save after episode 4
-    monkeypatch.setattr(trainer_module, "save_checkpoint", real_save)
+    monkeypatch.setattr(run_folder_module, "save_checkpoint", real_save)
     trainer.close()
     assert (run / "checkpoints" / "buffer.prev.npz").exists()  # the buffer latest.pt still names
 
@@ -288,7 +289,7 @@ def test_memory_is_estimated_and_a_run_too_large_is_refused():
 
 
 def test_the_trainer_refuses_a_huge_run_before_allocating(tmp_path, scene, monkeypatch):
-    monkeypatch.setattr(trainer_module, "available_memory_bytes", lambda: 10**4)
+    monkeypatch.setattr(memory_module, "available_memory_bytes", lambda: 10**4)
     with pytest.raises(OptionError, match="more than half of the 0.00 GB"):
         Trainer(TINY, scene, TASK, tmp_path / "run", log=quiet)
     assert not (tmp_path / "run").exists()  # refused before the folder was made

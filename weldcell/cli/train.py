@@ -4,9 +4,15 @@ Flags are generated from the dataclasses, so every default is written once:
 
 - learner/trainer options from ``agents.config.TrainConfig`` (``--batch-size``,
   ``--noise-std-start``, ...); a flag left out takes the ``--preset``'s value;
+  without ``--preset``, ``--algo matd3`` picks the ``matd3`` preset;
 - task options from ``weldcell.task.TaskConfig`` with a ``--task-`` prefix
   (``--task-capture-radius-m``, ``--task-start-jitter-m``, ...), plus
   ``--weights k1,k2,k3`` and ``--weights-preset NAME`` for eq. (2)'s weights.
+
+The two tasks are built here, once (:func:`build_tasks`): the evaluation task
+is the user's task flags; the training task is the same plus the preset's
+training-only task options (``agents.config.TRAIN_TASK_OVERRIDES``) for every
+option the user did not give. ``--resume`` reads both back from config.json.
 
 ``pipeline`` reuses :func:`add_train_arguments` and :func:`make_trainer`; the
 option machinery itself lives in :mod:`weldcell.cli.options`.
@@ -44,13 +50,27 @@ from weldcell.plotting import scene_stem
 # What --resume lets you change; anything else comes from the run's config.json.
 _RESUME_OVERRIDES = ("episodes", "device", "torch_threads")
 
+# The preset that --algo picks when --preset is not given.
+_ALGO_PRESETS = {"matd3": "matd3"}
+
 
 def add_train_arguments(parser: argparse.ArgumentParser, default_out: str = "runs/<scene>_<preset>_seed<seed>_<time>") -> None:
     """The flags of ``train`` (also used by ``pipeline``): scene, preset, run folder, learner and task options."""
-    from agents.config import DEFAULT_PRESET, PRESETS, TrainConfig
+    from agents.config import DEFAULT_PRESET, PRESETS, TRAIN_TASK_OVERRIDES, TrainConfig
 
+    shaped: dict[str, list[str]] = {}  # the training-only task options -> the presets that set them
+    for name, options in sorted(TRAIN_TASK_OVERRIDES.items()):
+        if options:
+            shaped.setdefault(", ".join(f"--task-{k.replace('_', '-')} {v:g}" for k, v in options.items()), []).append(name)
     parser.add_argument("--scene", default="paper", help="bundled scene name (paper, paper_b) or an MJCF file (default: paper)")
-    parser.add_argument("--preset", default=DEFAULT_PRESET, choices=sorted(PRESETS), help=f"hyperparameter preset (default: {DEFAULT_PRESET}; paper = the paper exactly)")
+    parser.add_argument(
+        "--preset",
+        default=None,
+        choices=sorted(PRESETS),
+        help=f"hyperparameter preset (default: {DEFAULT_PRESET}, or matd3 with --algo matd3; paper = the paper exactly); "
+        "training-only task options, unless that task flag is given (the evaluation env never gets them): "
+        + "; ".join(f"{' and '.join(names)}: {options}" for options, names in shaped.items()),
+    )
     parser.add_argument("--out", type=Path, default=None, metavar="RUN_DIR", help=f"run folder (default: {default_out})")
     parser.add_argument(
         "--resume",
@@ -70,6 +90,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "train",
         help="train MADDPG on a scene (run folder: config, metrics, TensorBoard, checkpoints)",
         description="Train MADDPG (paper Algorithm 1) on a scene. Flags not given take the preset's value; "
+        "--algo matd3 without --preset takes the matd3 preset's values (with --preset, --algo only sets the algorithm). "
+        "The preset's training-only task options shape the training env unless the task flag is given; evaluation "
+        "uses the task flags alone. "
         "--resume continues RUN_DIR from its latest checkpoint with its saved config. Ctrl-C and SIGTERM roll "
         "back the unfinished episode, save checkpoints/latest.pt and exit with status 130; after a crash "
         "(kill -9), --resume verifies that the replay buffer belongs to latest.pt and refuses one that does not.",
@@ -78,15 +101,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def resolve_preset(args: argparse.Namespace) -> str:
+    """``--preset`` as given; without it, the preset of ``--algo`` (matd3) or the default one. Sets ``args.preset``."""
+    from agents.config import DEFAULT_PRESET
+
+    if args.preset is None:
+        args.preset = _ALGO_PRESETS.get(getattr(args, "algo", None), DEFAULT_PRESET)
+    return args.preset
+
+
 def build_train_config(args: argparse.Namespace):
     from agents.config import get_preset
 
-    base = get_preset(args.preset)
+    base = get_preset(resolve_preset(args))
     overrides = given_flags(args, args._train_fields)
     try:
         return dataclasses.replace(base, **overrides)
     except TypeError as exc:
         raise OptionError(f"train options: {exc}") from None
+
+
+def build_tasks(args: argparse.Namespace):
+    """(training task, evaluation task) from the task flags and the preset's training-only options; an explicit flag wins."""
+    from agents.config import train_task_options
+    from weldcell.config import TaskConfig
+
+    given = task_options_from_args(args, args._task_fields)
+    return TaskConfig.from_options(**train_task_options(resolve_preset(args), given)), TaskConfig.from_options(**given)
 
 
 def default_run_dir(scene: str, preset: str, seed: int) -> Path:
@@ -96,6 +137,7 @@ def default_run_dir(scene: str, preset: str, seed: int) -> Path:
 def make_trainer(args: argparse.Namespace, log=print):
     """A Trainer from parsed ``train`` (or ``pipeline``) arguments."""
     from agents.config import TrainConfig
+    from agents.run_folder import saved_tasks
     from agents.trainer import Trainer
 
     if args.resume:
@@ -112,7 +154,8 @@ def make_trainer(args: argparse.Namespace, log=print):
             raise OptionError(f"{config_path}: cannot be read ({type(exc).__name__}); the run folder is damaged - start a new --out") from None
         train_flags = given_flags(args, args._train_fields)
         task_flags = task_options_from_args(args, args._task_fields)
-        refused = [f"--{n.replace('_', '-')}" for n in sorted(set(train_flags) - set(_RESUME_OVERRIDES))]
+        refused = ["--preset"] if args.preset is not None else []
+        refused += [f"--{n.replace('_', '-')}" for n in sorted(set(train_flags) - set(_RESUME_OVERRIDES))]
         refused += task_flag_names(sorted(task_flags))
         if refused:
             raise OptionError(
@@ -121,11 +164,14 @@ def make_trainer(args: argparse.Namespace, log=print):
                 + " (only --episodes, --device, --torch-threads may change) or start a new --out"
             )
         config = dataclasses.replace(TrainConfig.from_dict(saved["train"]), **train_flags)
-        return Trainer(config, saved["scene"], saved["task"], args.out, resume=True, preset=saved.get("preset"), log=log)
+        train_task, eval_task = saved_tasks(saved)  # a folder without train_task: the task (see saved_tasks)
+        return Trainer(
+            config, saved["scene"], train_task=train_task, eval_task=eval_task, run_dir=args.out, resume=True, preset=saved.get("preset"), log=log
+        )
     config = build_train_config(args)
-    task = task_options_from_args(args, args._task_fields)
+    train_task, eval_task = build_tasks(args)
     out = check_run_dir(args.out or default_run_dir(args.scene, args.preset, config.seed))
-    return Trainer(config, args.scene, task, out, resume=False, preset=args.preset, log=log)
+    return Trainer(config, args.scene, train_task=train_task, eval_task=eval_task, run_dir=out, resume=False, preset=args.preset, log=log)
 
 
 def report(result, log=print) -> None:
