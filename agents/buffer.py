@@ -140,10 +140,28 @@ class ReplayBuffer:
             raise ValueError("cannot sample from an empty replay buffer")
         return self.rng.integers(0, self.size, size=batch_size)
 
-    def sample(self, batch_size: int, device: torch.device | str = "cpu") -> Batch:
-        """A uniform minibatch of ``batch_size`` transitions as tensors on ``device``."""
-        idx = self.sample_indices(batch_size)
-        return Batch(*(torch.as_tensor(getattr(self, name)[idx], device=device) for name in self._FIELDS))
+    def sample(self, batch_size: int, device: torch.device | str = "cpu", minibatches: int | None = None) -> Batch:
+        """A uniform minibatch of ``batch_size`` transitions as tensors on ``device``.
+
+        With ``minibatches=M``, M independent minibatches stacked on a leading
+        axis, (M, S, ...) (one per robot, Algorithm 1 line 11). Either way one index
+        tensor is drawn and every field is gathered with it; for a CUDA device the
+        gathered rows are pinned and copied asynchronously.
+        """
+        m = 1 if minibatches is None else int(minibatches)
+        idx = torch.from_numpy(self.sample_indices(batch_size * m))
+        device = torch.device(device)
+        fields = []
+        for name in self._FIELDS:
+            rows = torch.from_numpy(getattr(self, name)).index_select(0, idx)  # the numpy storage, no copy
+            if minibatches is not None:
+                rows = rows.view(m, batch_size, *rows.shape[1:])
+            if device.type == "cuda":
+                rows = rows.pin_memory().to(device, non_blocking=True)
+            elif device.type != "cpu":
+                rows = rows.to(device)
+            fields.append(rows)
+        return Batch(*fields)
 
     # --- rolling back an unfinished episode (Ctrl-C, SIGTERM) ---
     def mark(self, rows: int) -> "BufferMark":

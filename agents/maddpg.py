@@ -39,6 +39,34 @@ def resolve_device(device: str) -> torch.device:
     return resolved
 
 
+_HEAP_KEPT = False
+
+
+def keep_freed_memory() -> None:
+    """Ask glibc's malloc to keep freed blocks for reuse instead of returning them to the OS (once per process).
+
+    An update allocates and frees the same MB-sized activations every call; by
+    default glibc serves blocks that large with mmap and unmaps them on free,
+    so every update page-faults them in again (a ReLU over a (3, 1024, 256)
+    tensor: 2.9 ms against 0.26 ms with the memory kept, on our 2-core Xeon).
+    Elsewhere (macOS, musl, Windows) this does nothing.
+    """
+    global _HEAP_KEPT
+    if _HEAP_KEPT:
+        return
+    _HEAP_KEPT = True
+    try:
+        import ctypes
+        import ctypes.util
+
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3  # glibc's <malloc.h>
+        libc.mallopt(m_mmap_threshold, 256 << 20)  # blocks up to 256 MiB come from the heap ...
+        libc.mallopt(m_trim_threshold, 1 << 30)  # ... which is trimmed only past 1 GiB of free memory at its top
+    except (OSError, AttributeError):
+        pass
+
+
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """θ' ← τθ + (1-τ)θ' for every parameter (Algorithm 1, line 17)."""
     with torch.no_grad():
@@ -74,6 +102,7 @@ class MADDPG:
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, config: TrainConfig, device: str | torch.device = "cpu") -> None:
         self.n_agents, self.obs_dim, self.act_dim = n_agents, obs_dim, act_dim
         self.config = config
+        keep_freed_memory()
         self.device = torch.device(device)
         n = n_agents
         self.actors = Actors(n, obs_dim, act_dim, config.actor_hidden).to(self.device)
@@ -81,8 +110,9 @@ class MADDPG:
         self.critics = Critics(n, n * obs_dim, n * act_dim, config.critic_hidden, heads).to(self.device)
         self.target_actors = copy.deepcopy(self.actors).requires_grad_(False)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
-        self.actor_optim = torch.optim.Adam(self.actors.parameters(), lr=config.actor_lr)
-        self.critic_optim = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr)
+        # Fused Adam: one kernel per step over all parameters instead of a few per tensor.
+        self.actor_optim = torch.optim.Adam(self.actors.parameters(), lr=config.actor_lr, fused=True)
+        self.critic_optim = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr, fused=True)
         self._index = torch.arange(n, device=self.device)
         # own_slot[i, :, k] is True when k == i: in critic i's input, robot i's action slot.
         self._own_slot = torch.eye(n, dtype=torch.bool, device=self.device).view(n, 1, n, 1)
@@ -100,7 +130,8 @@ class MADDPG:
     def update(self, batches: Batch | Sequence[Batch]) -> dict[str, float]:
         """One MADDPG update for every robot, then the soft target update.
 
-        ``batches`` is one minibatch shared by all robots, or one per robot (line 11).
+        ``batches`` is one minibatch shared by all robots, or one per robot (line 11): a
+        list of N, or one Batch with a leading axis of N (``ReplayBuffer.sample(minibatches=N)``).
         """
         batch = self._stack(batches)
         critic_loss = self.critic_losses(batch)  # lines 12-13
@@ -168,6 +199,10 @@ class MADDPG:
 
     def _stack(self, batches: Batch | Sequence[Batch]) -> Batch:
         # A leading minibatch dimension M: 1 for a shared minibatch, N for one per robot.
+        if isinstance(batches, Batch) and batches.obs.dim() == 4:  # already stacked (ReplayBuffer.sample(minibatches=N))
+            if batches.obs.shape[0] not in (1, self.n_agents):
+                raise ValueError(f"got {batches.obs.shape[0]} stacked minibatches for {self.n_agents} robots")
+            return batches
         if isinstance(batches, Batch):
             return Batch(*(getattr(batches, f).unsqueeze(0) for f in Batch.__dataclass_fields__))
         if len(batches) != self.n_agents:

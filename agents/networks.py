@@ -37,7 +37,9 @@ def agent_mlp(n_agents: int, in_dim: int, hidden: Sequence[int], out_dim: int) -
     layers: list[nn.Module] = []
     width = in_dim
     for size in hidden:
-        layers += [AgentLinear(n_agents, width, size), nn.ReLU()]
+        # In place: the ReLU's input (a fresh matmul result) is not needed by any backward, and a new
+        # (N, batch, width) tensor per layer costs more in allocation than the ReLU itself.
+        layers += [AgentLinear(n_agents, width, size), nn.ReLU(inplace=True)]
         width = size
     layers.append(AgentLinear(n_agents, width, out_dim))
     return nn.Sequential(*layers)
@@ -61,24 +63,43 @@ class Actors(nn.Module):
         return torch.tanh(self.net(obs))
 
 
+def shared_input_linear(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """x (B, in) @ weight (K, in, out) for each of K networks with the same input -> (K, B, out).
+
+    One (B, in) x (in, K*out) matrix product instead of K batched ones on copies of x.
+    """
+    k, d, out = weight.shape
+    return (x @ weight.transpose(0, 1).reshape(d, k * out)).view(-1, k, out).transpose(0, 1)
+
+
 class Critics(nn.Module):
     """Q_1..Q_N over all observations x and all actions a (centralised training).
 
-    ``joint_obs`` (M, B, N*obs_dim) and ``joint_act`` (M, B, N*act_dim) with M = N
+    ``joint_obs`` (M, B, N*obs_dim) and ``joint_act`` (M', B, N*act_dim), each with M = N
     (row i goes to Q_i) or M = 1 (every critic gets the same input) -> (H, N, B),
-    H = ``n_heads`` independent critics per robot (1, or 2 for clipped double-Q).
+    H = ``n_heads`` independent critics per robot (1, or 2 for MATD3's clipped double-Q).
+
+    The first layer is W_x x + W_a a + b: its observation and action parts are
+    multiplied separately, so an input that all critics share (x always, a in the
+    TD target) is one matrix product, and the actor loss, whose actions differ
+    per critic, multiplies only the small action part per critic.
     """
 
     def __init__(
         self, n_agents: int, joint_obs_dim: int, joint_act_dim: int, hidden: Sequence[int] = (256, 128, 64), n_heads: int = 1
     ) -> None:
         super().__init__()
-        self.n_agents, self.n_heads = n_agents, n_heads
+        self.n_agents, self.n_heads, self.joint_obs_dim = n_agents, n_heads, joint_obs_dim
         self.net = agent_mlp(n_heads * n_agents, joint_obs_dim + joint_act_dim, hidden, 1)
 
+    def _part(self, x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        # Network h*N + i is head h of robot i; input row i goes to robot i's heads.
+        if x.shape[0] == 1:
+            return shared_input_linear(x[0], weight)
+        return torch.bmm(x.repeat(self.n_heads, 1, 1), weight)
+
     def forward(self, joint_obs: torch.Tensor, joint_act: torch.Tensor) -> torch.Tensor:
-        m = max(joint_obs.shape[0], joint_act.shape[0])
-        xa = torch.cat([joint_obs.expand(m, -1, -1), joint_act.expand(m, -1, -1)], dim=-1)
-        # Network h*N + i is head h of robot i.
-        xa = xa.expand(self.n_heads * self.n_agents, -1, -1) if m == 1 else xa.repeat(self.n_heads, 1, 1)
-        return self.net(xa).view(self.n_heads, self.n_agents, -1)
+        first = self.net[0]
+        d = self.joint_obs_dim
+        h = self._part(joint_obs, first.weight[:, :d]) + self._part(joint_act, first.weight[:, d:]) + first.bias
+        return self.net[1:](h).view(self.n_heads, self.n_agents, -1)

@@ -1,0 +1,86 @@
+"""A plain per-robot MADDPG/MATD3 update, for checking the batched one (``agents.maddpg``).
+
+Every robot has its own ``nn.Sequential`` actor and critics, and every loss
+is written out for one robot at a time with Python loops, the way Algorithm 1
+reads (lines 12-15). Nothing here is fast or used in training: the tests
+copy the batched learner's weights into a :class:`ReferenceLearner`, feed
+both the same minibatch and compare losses and gradients.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from agents.buffer import Batch
+from agents.config import TrainConfig
+
+
+def _mlp(stacked: nn.Sequential, row: int) -> nn.Sequential:
+    """Row ``row`` of a stack of ``AgentLinear`` layers as ordinary ``nn.Linear`` layers (a copy)."""
+    layers: list[nn.Module] = []
+    for layer in stacked:
+        if isinstance(layer, nn.ReLU):
+            layers.append(nn.ReLU())
+            continue
+        weight, bias = layer.weight[row], layer.bias[row, 0]
+        linear = nn.Linear(weight.shape[0], weight.shape[1], dtype=weight.dtype)
+        with torch.no_grad():
+            linear.weight.copy_(weight.T)
+            linear.bias.copy_(bias)
+        layers.append(linear)
+    return nn.Sequential(*layers)
+
+
+class ReferenceLearner:
+    """Separate networks per robot, copied from a batched :class:`agents.maddpg.MADDPG`."""
+
+    def __init__(self, learner) -> None:
+        self.config: TrainConfig = learner.config
+        n, heads = learner.n_agents, self.config.critic_heads
+        self.n_agents, self.heads = n, heads
+        self.actors = [_mlp(learner.actors.net, i) for i in range(n)]
+        self.target_actors = [_mlp(learner.target_actors.net, i) for i in range(n)]
+        # Network h*N + i of the stack is head h of robot i.
+        self.critics = [[_mlp(learner.critics.net, h * n + i) for h in range(heads)] for i in range(n)]
+        self.target_critics = [[_mlp(learner.target_critics.net, h * n + i) for h in range(heads)] for i in range(n)]
+
+    def target(self, i: int, b: Batch, target_noise: torch.Tensor | None = None) -> torch.Tensor:
+        """y^j = r_i + γ (1 - terminated) min_h Q'_ih(x', a'_1..a'_N) for robot i's minibatch (line 12)."""
+        cfg = self.config
+        with torch.no_grad():
+            next_actions = []
+            for k in range(self.n_agents):
+                a = torch.tanh(self.target_actors[k](b.next_obs[:, k]))
+                if target_noise is not None:  # TD3's smoothing, with the noise given
+                    a = (a + target_noise[:, k]).clamp(-1.0, 1.0)
+                next_actions.append(a * b.next_acting[:, k : k + 1])  # a welding robot's action is ignored
+            xa = torch.cat([b.next_obs.flatten(1), torch.cat(next_actions, dim=1)], dim=1)
+            next_q = torch.stack([q(xa).squeeze(-1) for q in self.target_critics[i]]).min(dim=0).values
+            reward = b.rewards.mean(dim=1) if cfg.shared_reward else b.rewards[:, i]
+            return cfg.reward_scale * reward + cfg.gamma * (1.0 - b.terminated) * next_q
+
+    def critic_loss(self, i: int, b: Batch, target_noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Σ_h mean_j (y^j - Q_ih(x^j, a^j))² (line 13)."""
+        y = self.target(i, b, target_noise)
+        xa = torch.cat([b.obs.flatten(1), b.actions.flatten(1)], dim=1)
+        return sum(((y - q(xa).squeeze(-1)) ** 2).mean() for q in self.critics[i])
+
+    def actor_loss(self, i: int, b: Batch) -> torch.Tensor:
+        """-mean_j Q_i1(x^j, a_1^j..μ_i(o_i^j)..a_N^j) over the samples where robot i acted (lines 14-15)."""
+        pre = self.actors[i](b.obs[:, i])
+        actions = [torch.tanh(pre) if k == i else b.actions[:, k] for k in range(self.n_agents)]
+        xa = torch.cat([b.obs.flatten(1), torch.cat(actions, dim=1)], dim=1)
+        q = self.critics[i][0](xa).squeeze(-1)
+        acting = b.acting[:, i]
+        loss = -(q * acting).sum() / acting.sum().clamp(min=1.0)
+        if self.config.actor_action_l2 > 0.0:
+            loss = loss + self.config.actor_action_l2 * pre.pow(2).mean()
+        return loss
+
+    def gradients(self, loss: torch.Tensor, networks: Sequence[nn.Module]) -> list[torch.Tensor]:
+        """d loss / d parameters of ``networks``, in their order."""
+        params = [p for net in networks for p in net.parameters()]
+        return list(torch.autograd.grad(loss, params))

@@ -1,0 +1,128 @@
+"""The batched update (agents.maddpg) equals a plain per-robot loop (agents.reference): losses and gradients.
+
+Float64 networks and random minibatches with random welding masks, terminal
+flags and, for the paper preset, one minibatch per robot; MATD3's two heads,
+the team reward and the action penalty too. The target policy smoothing is
+random, so it is off here and checked by hand below.
+"""
+
+import dataclasses
+
+import pytest
+import torch
+
+from agents.buffer import Batch
+from agents.config import FAST, MATD3, PAPER
+from agents.maddpg import MADDPG
+from agents.reference import ReferenceLearner
+
+N, OBS, ACT, S = 3, 5, 2, 7
+
+CASES = {
+    "fast": dataclasses.replace(FAST, target_noise_std=0.0),
+    "matd3": dataclasses.replace(MATD3, target_noise_std=0.0),
+    "paper (a minibatch per robot)": PAPER,
+    "team reward, action penalty": dataclasses.replace(FAST, target_noise_std=0.0, shared_reward=True, actor_action_l2=0.1, reward_scale=0.5),
+}
+
+
+def _batch(seed: int) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    f64 = dict(generator=g, dtype=torch.float64)
+    return Batch(
+        obs=torch.randn(S, N, OBS, **f64),
+        actions=torch.rand(S, N, ACT, **f64) * 2 - 1,
+        rewards=torch.randn(S, N, **f64),
+        next_obs=torch.randn(S, N, OBS, **f64),
+        terminated=(torch.rand(S, **f64) < 0.3).double(),
+        truncated=torch.zeros(S, dtype=torch.float64),
+        acting=(torch.rand(S, N, **f64) < 0.7).double(),
+        next_acting=(torch.rand(S, N, **f64) < 0.7).double(),
+    )
+
+
+def _learner(config) -> MADDPG:
+    small = dataclasses.replace(config, actor_hidden=(6, 4), critic_hidden=(8, 5, 3), batch_size=S, buffer_size=S)
+    default = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    try:
+        torch.manual_seed(0)
+        learner = MADDPG(N, OBS, ACT, small)
+        # Targets different from the online networks, so the test sees which one each term reads.
+        with torch.no_grad():
+            for p in list(learner.target_actors.parameters()) + list(learner.target_critics.parameters()):
+                p.add_(0.1 * torch.randn_like(p))
+        return learner
+    finally:
+        torch.set_default_dtype(default)
+
+
+def _row(grad: torch.Tensor, row: int) -> torch.Tensor:
+    # AgentLinear stores weights (in, out) per network; nn.Linear stores (out, in).
+    g = grad[row]
+    return g.squeeze(0) if g.dim() == 2 and g.shape[0] == 1 else g.T
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_batched_update_equals_the_per_robot_loop(name):
+    config = CASES[name]
+    learner = _learner(config)
+    reference = ReferenceLearner(learner)
+    batches = [_batch(seed) for seed in range(N)] if config.sample_per_agent else [_batch(0)] * N
+    stacked = learner._stack(batches if config.sample_per_agent else batches[0])
+
+    critic_losses = learner.critic_losses(stacked)
+    actor_losses = learner.actor_losses(stacked)
+    critic_params, actor_params = list(learner.critics.parameters()), list(learner.actors.parameters())
+    critic_grads = torch.autograd.grad(critic_losses.sum(), critic_params)
+    actor_grads = torch.autograd.grad(actor_losses.sum(), actor_params)
+
+    heads = config.critic_heads
+    for i in range(N):
+        expected = reference.critic_loss(i, batches[i])
+        torch.testing.assert_close(critic_losses[i], expected, rtol=1e-12, atol=1e-12)
+        ref_grads = reference.gradients(expected, reference.critics[i])
+        # The reference lists head 0's layers, then head 1's; each layer's weight then bias.
+        per_head = len(ref_grads) // heads
+        for h in range(heads):
+            for layer, (gw, gb) in enumerate(zip(critic_grads[0::2], critic_grads[1::2])):
+                torch.testing.assert_close(_row(gw, h * N + i), ref_grads[h * per_head + 2 * layer], rtol=1e-10, atol=1e-12)
+                torch.testing.assert_close(gb[h * N + i, 0], ref_grads[h * per_head + 2 * layer + 1], rtol=1e-10, atol=1e-12)
+
+        expected = reference.actor_loss(i, batches[i])
+        torch.testing.assert_close(actor_losses[i], expected, rtol=1e-12, atol=1e-12)
+        ref_grads = reference.gradients(expected, [reference.actors[i]])
+        for layer, (gw, gb) in enumerate(zip(actor_grads[0::2], actor_grads[1::2])):
+            torch.testing.assert_close(_row(gw, i), ref_grads[2 * layer], rtol=1e-10, atol=1e-12)
+            torch.testing.assert_close(gb[i, 0], ref_grads[2 * layer + 1], rtol=1e-10, atol=1e-12)
+
+
+def test_a_welding_robots_samples_give_its_actor_no_gradient():
+    learner = _learner(CASES["fast"])
+    b = _batch(0)
+    b.acting[:, 1] = 0.0  # robot 1 welded in every sample: the env ignored its actions
+    grads = torch.autograd.grad(learner.actor_losses(learner._stack(b))[1], list(learner.actors.parameters()))
+    assert all(torch.all(g == 0) for g in grads)
+    b.acting[3, 1] = 1.0  # one sample where it acted: only that one counts
+    one = Batch(*(getattr(b, f)[3:4] for f in Batch.__dataclass_fields__))
+    torch.testing.assert_close(learner.actor_losses(learner._stack(b))[1], learner.actor_losses(learner._stack(one))[1])
+
+
+def test_matd3_target_smoothing_by_hand():
+    # Target actors that output tanh(0) = 0 and tanh(20) ~ 1; noise of std 1e6 is always clipped to +-0.5.
+    config = dataclasses.replace(MATD3, target_noise_std=1e6, target_noise_clip=0.5)
+    learner = _learner(config)
+    last = learner.target_actors.net[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.zero_()
+        last.bias[1] = 20.0  # robot 1's target action is ~ (1, 1)
+    b = _batch(0)
+    b.next_acting[:] = 1.0
+    b.next_acting[0, 2] = 0.0  # robot 2 welds in x' of sample 0: its target action is 0
+    torch.manual_seed(1)
+    a = learner.target_actions(learner._stack(b).next_obs, learner._stack(b).next_acting).view(S, N, ACT)
+    assert set(a[:, 0].flatten().tolist()) <= {-0.5, 0.5}  # 0 +- 0.5
+    assert set(a[:, 1].flatten().round(decimals=6).tolist()) <= {0.5, 1.0}  # 1 - 0.5, or 1 + 0.5 clipped to 1
+    assert torch.all(a[0, 2] == 0) and set(a[1:, 2].flatten().tolist()) <= {-0.5, 0.5}
+    assert len(set(a[:, 0].flatten().tolist())) == 2  # the noise is drawn, not constant
