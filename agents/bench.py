@@ -27,28 +27,49 @@ import numpy as np
 
 
 def update_throughput(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2, seconds: float = 10.0) -> float:
-    """MADDPG updates per second at ``config.batch_size`` (random data, CPU threads as configured).
+    """MADDPG updates per second at ``config.batch_size`` (random data, torch's current thread count).
 
+    Minibatches are drawn as in training (one index tensor per update; one
+    minibatch per robot where the config says so).
     """
-    import torch
-
     from agents.buffer import ReplayBuffer
     from agents.maddpg import MADDPG
 
-    torch.set_num_threads(config.torch_threads)
     learner = MADDPG(n_agents, obs_dim, act_dim, config)
     rng = np.random.default_rng(0)
     buffer = ReplayBuffer(10_000, n_agents, obs_dim, act_dim, seed=0)
-    for _ in range(2_000):
-        buffer.add(rng.normal(size=(n_agents, obs_dim)), rng.uniform(-1, 1, (n_agents, act_dim)), rng.normal(size=n_agents),
-                   rng.normal(size=(n_agents, obs_dim)), False, False)
+    rows = 5_000
+    buffer.add_batch(rng.normal(size=(rows, n_agents, obs_dim)).astype(np.float32), rng.uniform(-1, 1, (rows, n_agents, act_dim)).astype(np.float32),
+                     rng.normal(size=(rows, n_agents)).astype(np.float32), rng.normal(size=(rows, n_agents, obs_dim)).astype(np.float32),
+                     np.zeros(rows), np.zeros(rows))
+    minibatches = n_agents if config.sample_per_agent else None
     for _ in range(10):  # warm up the allocator
-        learner.update(buffer.sample(config.batch_size))
+        learner.update(buffer.sample(config.batch_size, minibatches=minibatches))
     done, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
-        learner.update(buffer.sample(config.batch_size))
+        learner.update(buffer.sample(config.batch_size, minibatches=minibatches))
         done += 1
     return done / (time.perf_counter() - start)
+
+
+def update_floor_rows(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2, seconds: float = 10.0,
+                      batch_sizes: tuple[int, ...] = (128, 256, 1024)) -> list[dict[str, float]]:
+    """Per batch size: updates/s, the update's GFLOP, the best bmm rate on its layer shapes, and time / floor.
+
+    The matmul rate is measured right after the updates, in the same process
+    and with the same threads, so the ratio does not depend on the machine's speed that minute.
+    """
+    from agents.flops import layer_shapes, matmul_rate, update_flops
+
+    rows = []
+    for batch in batch_sizes:
+        cfg = dataclasses.replace(config, batch_size=batch, buffer_size=max(config.buffer_size, batch))
+        rate = update_throughput(cfg, n_agents, obs_dim, act_dim, seconds=seconds)
+        flops = update_flops(cfg, n_agents, obs_dim, act_dim)
+        peak = matmul_rate(layer_shapes(cfg, n_agents, obs_dim, act_dim))
+        rows.append({"batch": batch, "updates_per_s": rate, "gflop": flops / 1e9, "matmul_gflops": peak / 1e9,
+                     "floor_ratio": (1.0 / rate) / (flops / peak)})
+    return rows
 
 
 def training_throughput(config: Any, scene: str, episodes: int = 20) -> tuple[float, float]:
@@ -65,10 +86,11 @@ def training_throughput(config: Any, scene: str, episodes: int = 20) -> tuple[fl
 
 
 def learner_bench(
-    preset: str = "fast", scene: str = "paper", seconds: float = 10.0, episodes: int = 20, out: Callable[[str], None] = print
+    preset: str = "fast", scene: str = "paper", seconds: float = 10.0, episodes: int = 20, out: Callable[[str], None] = print,
+    torch_threads: tuple[int, ...] = (1, 2),
 ) -> None:
-    """Print updates/s at three batch sizes, then a short training run's env steps/s and updates/s.
-
+    """Print updates/s and the time over the arithmetic floor at batch 128, 256 and 1024 for each torch
+    thread count, then a short training run's env steps/s and updates/s.
     """
     import torch
 
@@ -80,14 +102,14 @@ def learner_bench(
     env = weldcell.parallel_env(scene)
     n, obs_dim = len(env.possible_agents), int(env.observation_space(env.possible_agents[0]).shape[0])
     env.close()
-    out(f"machine: {machine_line()}; torch {torch.__version__}, {config.torch_threads} thread(s)")
-    out(f"scene {scene}: {n} robots, obs_dim {obs_dim}; preset {preset}")
-    for label, cfg in (
-        (f"batch {config.batch_size}", config),
-        ("batch 256", dataclasses.replace(config, batch_size=256)),
-        ("batch 1024 (paper)", dataclasses.replace(config, batch_size=1024)),
-    ):
-        out(f"updates/s, {label:<18}: {update_throughput(cfg, n, obs_dim, seconds=seconds):7.1f}")
+    out(f"machine: {machine_line()}; torch {torch.__version__}")
+    out(f"scene {scene}: {n} robots, obs_dim {obs_dim}; preset {preset} ({config.algo})")
+    out("threads  batch  updates/s  GFLOP/update  bmm GFLOP/s  time / arithmetic floor")
+    for threads in torch_threads:
+        torch.set_num_threads(threads)
+        for row in update_floor_rows(config, n, obs_dim, seconds=seconds):
+            out(f"{threads:7d}  {row['batch']:5d}  {row['updates_per_s']:9.1f}  {row['gflop']:12.2f}  {row['matmul_gflops']:11.0f}  {row['floor_ratio']:.2f}x")
+    torch.set_num_threads(config.torch_threads)
     if episodes > 0:
         steps, updates = training_throughput(config, scene, episodes)
         out(f"training ({episodes} episodes): {steps:.0f} env steps/s overall, {updates:.1f} updates/s while updating")

@@ -63,13 +63,15 @@ class Actors(nn.Module):
         return torch.tanh(self.net(obs))
 
 
-def shared_input_linear(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """x (B, in) @ weight (K, in, out) for each of K networks with the same input -> (K, B, out).
+def shared_input_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+    """x (B, in) @ weight (K, in, out) (+ bias (K, 1, out)) for K networks with the same input -> (K, B, out).
 
     One (B, in) x (in, K*out) matrix product instead of K batched ones on copies of x.
     """
     k, d, out = weight.shape
-    return (x @ weight.transpose(0, 1).reshape(d, k * out)).view(-1, k, out).transpose(0, 1)
+    w = weight.transpose(0, 1).reshape(d, k * out)
+    y = x @ w if bias is None else torch.addmm(bias.reshape(1, k * out), x, w)
+    return y.view(-1, k, out).transpose(0, 1)
 
 
 class Critics(nn.Module):
@@ -92,14 +94,15 @@ class Critics(nn.Module):
         self.n_agents, self.n_heads, self.joint_obs_dim = n_agents, n_heads, joint_obs_dim
         self.net = agent_mlp(n_heads * n_agents, joint_obs_dim + joint_act_dim, hidden, 1)
 
-    def _part(self, x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-        # Network h*N + i is head h of robot i; input row i goes to robot i's heads.
-        if x.shape[0] == 1:
-            return shared_input_linear(x[0], weight)
-        return torch.bmm(x.repeat(self.n_heads, 1, 1), weight)
-
     def forward(self, joint_obs: torch.Tensor, joint_act: torch.Tensor) -> torch.Tensor:
         first = self.net[0]
-        d = self.joint_obs_dim
-        h = self._part(joint_obs, first.weight[:, :d]) + self._part(joint_act, first.weight[:, d:]) + first.bias
-        return self.net[1:](h).view(self.n_heads, self.n_agents, -1)
+        d, heads = self.joint_obs_dim, self.n_heads
+        # Network h*N + i is head h of robot i; input row i goes to robot i's heads.
+        if joint_obs.shape[0] == 1 and joint_act.shape[0] == 1:  # one input for all: one product
+            h = shared_input_linear(torch.cat([joint_obs[0], joint_act[0]], dim=-1), first.weight, first.bias)
+        elif joint_obs.shape[0] == 1:  # the observations shared, the actions per critic (the actor loss)
+            h = shared_input_linear(joint_obs[0], first.weight[:, :d], first.bias)
+            h = torch.baddbmm(h, joint_act.repeat(heads, 1, 1), first.weight[:, d:])
+        else:
+            h = torch.baddbmm(first.bias, torch.cat([joint_obs, joint_act], dim=-1).repeat(heads, 1, 1), first.weight)
+        return self.net[1:](h).view(heads, self.n_agents, -1)

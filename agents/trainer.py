@@ -404,10 +404,9 @@ class Trainer:
         return actions
 
     def _sample(self):
-        cfg = self.config
-        if cfg.sample_per_agent:  # line 11 inside the agent loop: a minibatch per agent
-            return [self.buffer.sample(cfg.batch_size, self.device) for _ in self.agents]
-        return self.buffer.sample(cfg.batch_size, self.device)
+        # Line 11 sits inside the agent loop: with sample_per_agent a minibatch per robot, stacked (one index draw).
+        minibatches = len(self.agents) if self.config.sample_per_agent else None
+        return self.buffer.sample(self.config.batch_size, self.device, minibatches=minibatches)
 
     def _log_round(self, rows: list[dict[str, Any]], round_s: float, start_time: float, writer: Any, bar: Any) -> None:
         """Write the round's metrics rows and TensorBoard scalars, counting each episode as its row is written."""

@@ -269,6 +269,33 @@ def test_learner_bench_times_updates():
     assert update_throughput(get_preset("fast"), n_agents=3, obs_dim=20, seconds=0.05) > 0
 
 
+def test_update_flops_by_hand():
+    import dataclasses
+
+    from agents.config import FAST, MATD3
+    from agents.flops import update_flops
+
+    cfg = dataclasses.replace(FAST, actor_hidden=(4,), critic_hidden=(5,), batch_size=1)
+    # 2 robots, obs 3, act 2. Actor 3-4-2: 20 multiply-adds per sample (12 in its first layer);
+    # critic 10-5-1: 55 (50 in its first layer).
+    # Critic step: target actions 2*20, target critics 2*55, critics forward 2*55, backward 2*(55 + 5).
+    # Actor step: 2 * (actors 20 + critic 55 + critic input gradient 5 + first-layer action columns 2*2*5
+    #             + actor weight gradients 20 + input gradients 8) = 256.
+    assert update_flops(cfg, n_agents=2, obs_dim=3, act_dim=2) == 2.0 * (40 + 110 + 230 + 256)
+    # MATD3: two critic heads, the actor step every second update.
+    twin = dataclasses.replace(MATD3, actor_hidden=(4,), critic_hidden=(5,), batch_size=1)
+    assert update_flops(twin, n_agents=2, obs_dim=3, act_dim=2) == 2.0 * (40 + 220 + 460 + 256 / 2)
+
+
+def test_update_floor_rows_measure_a_ratio_above_one():
+    from agents.bench import update_floor_rows
+    from agents.config import get_preset
+
+    (row,) = update_floor_rows(get_preset("fast"), n_agents=3, obs_dim=20, seconds=0.05, batch_sizes=(64,))
+    # Elementwise work, Adam and sampling come on top of the products: never below the floor.
+    assert row["batch"] == 64 and row["floor_ratio"] > 1.0 and row["gflop"] > 0
+
+
 def test_benchmarks_never_import_agents():
     modules = ", ".join(f"weldcell.benchmarks.{m}" for m in ("common", "env", "peers", "profile", "memory", "render", "planner"))
     code = f"import sys, {modules}, weldcell.cli.bench; print([m for m in sys.modules if m.split('.')[0] == 'agents'])"

@@ -127,12 +127,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     learner = sub.add_parser(
         "learner",
         help="MADDPG updates/s and training env steps/s (imports agents and torch)",
-        description="MADDPG updates/s at three batch sizes on random data, then a short training run's env steps/s.",
+        description="MADDPG updates/s at batch 128, 256 and 1024 on random data, each against its arithmetic floor "
+        "(its matmul FLOPs over the best bmm rate on its layer shapes, measured in the same run), then a short training run's env steps/s.",
     )
     learner.add_argument("--preset", default="fast", help="learner preset (default: %(default)s)")
     _scene(learner)
     learner.add_argument("--seconds", type=finite_float, default=10.0, help="seconds of updates per batch size (default: %(default)s)")
     learner.add_argument("--episodes", type=int, default=20, help="episodes of the training run; 0 skips it (default: %(default)s)")
+    learner.add_argument(
+        "--torch-threads", type=_batch_sizes, default=(1, 2), metavar="T,T,...",
+        help="torch thread counts to measure the updates with (default: 1,2)",
+    )
     learner.set_defaults(func=_learner)
 
 
@@ -233,5 +238,5 @@ def _learner(args: argparse.Namespace) -> int:
 
     if args.seconds <= 0 or args.episodes < 0:
         raise OptionError("--seconds must be positive and --episodes at least 0")
-    learner_bench(args.preset, args.scene, args.seconds, args.episodes)
+    learner_bench(args.preset, args.scene, args.seconds, args.episodes, torch_threads=args.torch_threads)
     return 0
