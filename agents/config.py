@@ -130,6 +130,8 @@ class TrainConfig:
     """Episodes per evaluation during training (the best checkpoint is chosen by this score)."""
     checkpoint_every_episodes: int = 50
     """Write the latest checkpoint every this many episodes (and at the end, and on Ctrl-C)."""
+    keep_policies: bool = False
+    """Also keep every evaluated policy (checkpoints/policies/episode_NNNNNN.pt, actors only, ~0.5 MB each), to judge each afterwards on other seeds."""
     save_buffer: bool = True
     """Save the replay buffer beside the latest checkpoint, so --resume continues with it."""
 

@@ -73,8 +73,11 @@ EVAL_FIELDS = (
     "path_length_m_total",
     "return_mean",
     "best",
+    "env_steps",
+    "updates",
+    "wall_s",
 )
-"""Columns of eval.csv."""
+"""Columns of eval.csv (wall_s: the run's training wall-clock when the evaluation ended)."""
 
 
 def metrics_fields(agents: Sequence[str]) -> list[str]:
@@ -188,6 +191,8 @@ class RunFolder:
         self.checkpoints = self.path / "checkpoints"
         self.latest = self.checkpoints / "latest.pt"
         self.best = self.checkpoints / "best.pt"
+        self.policies = self.checkpoints / "policies"
+        """Every evaluation's policy (``keep_policies``): ``episode_NNNNNN.pt``, actors only."""
         self.resume = resume
         self.log = log
         self.lock = RunLock(self.path)
@@ -268,6 +273,18 @@ class RunFolder:
     def _append_csv(self, name: str, fields: Sequence[str], row: dict[str, Any]) -> None:
         path = self.path / name
         new = not path.exists()
+        if not new:
+            with path.open(newline="") as f:
+                header = next(csv.reader(f), None)
+            if header is not None and header != list(fields):
+                # A run folder from a version with other columns: rewrite it once with today's, blanks where unknown.
+                with path.open(newline="") as f:
+                    old_rows = list(csv.DictReader(f))
+                buf = io.StringIO()
+                writer = csv.DictWriter(buf, fieldnames=list(fields), extrasaction="ignore")
+                writer.writeheader()
+                writer.writerows(old_rows)
+                atomic_write(path, lambda fh: fh.write(buf.getvalue().encode()))
         with path.open("a", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(fields))
             if new:
@@ -318,6 +335,11 @@ class RunFolder:
         if identity is not None:
             (self.checkpoints / PREVIOUS_BUFFER_NAME).unlink(missing_ok=True)
         return path
+
+    def save_policy(self, episode: int, payload: dict[str, Any]) -> Path:
+        """Write the policy evaluated at ``episode`` to ``checkpoints/policies/episode_NNNNNN.pt``."""
+        self.policies.mkdir(exist_ok=True)
+        return save_checkpoint(self.policies / f"episode_{episode:06d}.pt", payload)
 
     def save_best(self, payload: dict[str, Any]) -> Path:
         """Write best.pt (no replay buffer beside it)."""

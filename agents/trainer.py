@@ -193,6 +193,9 @@ class Trainer:
             self.best_metrics: dict[str, Any] | None = None
             self.buffer_restored: bool | None = None
             self.pending_eval = False
+            self.wall_s_before = 0.0
+            """Training wall-clock of the sessions before this one (from the checkpoint resumed)."""
+            self._session_start = time.perf_counter()
             """An evaluation due at ``episode`` was cut short by an interrupt; train() runs it first."""
             self._update_time = 0.0
             self._interruptible_now = False
@@ -234,6 +237,7 @@ class Trainer:
         writer = self.folder.tensorboard(purge_step=self.episode + 1 if self.resume else None)
         self._update_time = 0.0
         start_time, start_steps, start_updates = time.perf_counter(), self.env_steps, self.learner.updates
+        self._session_start = start_time
         interrupted = False
         bar = tqdm(
             total=total,
@@ -447,9 +451,16 @@ class Trainer:
             self.best_score, self.best_metrics = current, {**metrics, "episode": self.episode}
             self.folder.save_best(self._payload())
         row = {k: metrics.get(k) for k in EVAL_FIELDS}
-        row.update(episode=self.episode, episodes=metrics["episodes"], best=int(improved))
+        row.update(episode=self.episode, episodes=metrics["episodes"], best=int(improved), env_steps=self.env_steps,
+                   updates=self.learner.updates, wall_s=round(self.run_wall_s(), 3))
         self.folder.append_eval(row)
+        if self.config.keep_policies:  # for curves and time-to-solve measured afterwards on other seeds
+            self.folder.save_policy(self.episode, self._policy_payload())
         return metrics, improved
+
+    def run_wall_s(self) -> float:
+        """Wall-clock seconds this run has trained, over all its sessions (evaluations included)."""
+        return self.wall_s_before + time.perf_counter() - self._session_start
 
     def _evaluate_and_report(self, writer: Any, bar: Any) -> None:
         metrics, improved = self.evaluate_now()
@@ -506,8 +517,16 @@ class Trainer:
                 "noise_rng": json.dumps(self.noise.rng.bit_generator.state),
                 "torch_rng": torch.get_rng_state(),
                 "pending_eval": self.pending_eval,
+                "wall_s": self.run_wall_s(),
             },
         }
+
+    def _policy_payload(self) -> dict[str, Any]:
+        """A checkpoint with the actors only (what ``load_policy`` reads), for ``keep_policies``."""
+        payload = self._payload()
+        payload["learner"] = {"actors": self.learner.actors.state_dict()}
+        payload["progress"] = {"episode": self.episode, "env_steps": self.env_steps, "wall_s": self.run_wall_s()}
+        return payload
 
     def save_latest(self) -> Path:
         """Write latest.pt, with the replay buffer beside it (save_buffer); a crash leaves a matching pair."""
@@ -528,6 +547,7 @@ class Trainer:
         progress = payload["progress"]
         self.episode = int(progress["episode"])
         self.env_steps = int(progress["env_steps"])
+        self.wall_s_before = float(progress.get("wall_s", 0.0))  # absent in run folders from before it was kept
         self.best_score = tuple(progress["best_score"]) if progress["best_score"] is not None else None
         self.best_metrics = json.loads(progress["best_metrics"]) if progress["best_metrics"] else None
         self.noise.rng.bit_generator.state = json.loads(progress["noise_rng"])

@@ -189,3 +189,21 @@ def test_batched_cells_resume_and_roll_back_a_round_like_one_cell(tmp_path, near
     assert len(cut.buffer) == cut.env_steps == sum(int(r["steps"]) for r in _rows(tmp_path / "cut"))
     Trainer(BATCHED, near_scene, NEAR_TASK, tmp_path / "cut", resume=True, log=quiet).train(progress=False)
     assert _rows(tmp_path / "cut") == _rows(tmp_path / "straight")
+
+
+def test_every_evaluation_is_logged_in_full_and_kept_with_the_run_clock(tmp_path, scene):
+    from agents import load_policy
+
+    config = dataclasses.replace(TINY, episodes=6, eval_every_episodes=2, eval_episodes=3, keep_policies=True)
+    Trainer(config, scene, TASK, tmp_path / "run", log=quiet).train(episodes=4, progress=False)
+    Trainer(config, scene, TASK, tmp_path / "run", resume=True, log=quiet).train(progress=False)
+    rows = list(csv.DictReader(open(tmp_path / "run" / "eval.csv")))
+    evaluated = [int(r["episode"]) for r in rows]
+    assert evaluated == [e for e in (2, 4, 6) if e > config.warmup_episodes]
+    assert all(int(r["episodes"]) == 3 for r in rows)  # no evaluation is cut short
+    walls = [float(r["wall_s"]) for r in rows]
+    assert walls == sorted(walls) and walls[0] > 0  # the run's clock goes on across the resume
+    assert [int(r["updates"]) for r in rows] == sorted(int(r["updates"]) for r in rows)
+    for episode in evaluated:
+        path = tmp_path / "run" / "checkpoints" / "policies" / f"episode_{episode:06d}.pt"
+        assert load_policy(path, device="cpu").agent_names == ["robot_a", "robot_b"]
