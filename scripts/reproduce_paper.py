@@ -1,237 +1,621 @@
 #!/usr/bin/env python
-"""Reproduce the paper's section 4: four weight sets on paper.xml, evaluated on both layouts.
+"""The learner study of issue 10: how reliably, and how fast, MADDPG solves the paper's cell.
 
-Default budget (about an hour on a 2-core machine): the ``fast`` preset, its
-default episodes, start jitter 0.05 m.
+A checkpoint is *solved* when, over 100 deterministic episodes with ±0.05 m
+start jitter on start seeds 0..99 (the training selected its best checkpoint
+on seeds from 1,000,000 up), it welds every arc in >= 98 %, touches no
+obstacle in >= 98 %, touches another robot in <= 2 % and has a mean makespan
+no worse than the greedy policy's on the same episodes (``agents/study.py``).
+Every run keeps the policy of each of its evaluations; each is judged
+afterwards, and the *time to solve* is the training wall-clock until the
+first solved one. Best (``best.pt``) and final (``latest.pt``) checkpoints
+are judged the same way.
 
-1. trains MADDPG on ``paper`` with each of the paper's four weight sets (seed 0);
-2. trains two more seeds with the default weights (1, 1, 1), so the issue's
-   targets are measured on 3 seeds (seed 0 is the weights study's equal run);
-3. trains once on ``paper_b`` (default weights, seed 0): Fig. 2B's layout;
-4. evaluates every best checkpoint, and the greedy policy, on ``paper`` and
-   ``paper_b`` (100 episodes each);
-5. writes Fig. 1B (reward curves of the four weight sets), Fig. 2A/2B
-   (trajectories on each layout, by the policy trained on it), the
-   paper-trained policy on ``paper_b`` and a learning-curve figure of the
-   seeds to ``docs/figures/``, and the tables to the generated part of
-   ``docs/results.md``.
+Parts (``--part``), each a folder ``--out/<part>/<name>_seed<k>`` per run; the
+times are for the default preset with ``--jobs 1`` on 2 cores (a run on
+``paper``: 5-8 min of training, then about a minute judging its ~80 kept
+policies; ``--jobs 2`` runs two at once at about 10 min each):
 
-``--full`` uses the ``paper`` preset (the paper's 10,000 episodes of 200 steps
-and N(0, 1) noise): days on a CPU. ``--skip-train`` re-evaluates existing runs.
+- ``seeds``: the default preset on ``paper``, default weights, ``--seeds 0-9``:
+  per seed the time to solve, best and final solved?, the lowest success rate
+  of the policies judged after the first solved one (target >= 90 %), their
+  metrics beside greedy's and the planner's; the training evaluations'
+  success rate against wall-clock (``figures/eval_curves_seeds.png``).
+  10 runs: 1-1.5 h.
+- ``weights``: the four weight sets of eq. (2) x ``paper`` and ``paper_b`` (each
+  trained on its own layout) x ``--weight-seeds 0-4``: solved best / final
+  n/5 and the mean metrics per (weights, layout). 40 runs: 4-6 h.
+- ``layouts``: 5 generated cells (2-4 robots, 4-8 arcs, 0-4 obstacles; their
+  XML under ``--out/layouts/scenes/``) x ``--layout-seeds 0-2``, each trained for
+  the episodes a paper run does in ``--layout-minutes`` (the trainer has no
+  wall-clock budget; the table gives the wall-clock each run took): planner and
+  greedy makespan, solved n/3, time to solve. 15 runs of ~10 min: 2.5-3 h.
+- ``figures``: Fig. 1B (reward curves of the four weight sets), Fig. 2A / 2B
+  (trajectories on each layout by the policy trained on it) and the
+  paper-trained policy on ``paper_b``, from the runs that exist. Seconds.
+- ``all``: the four in this order.
 
-    .venv/bin/python scripts/reproduce_paper.py [--full] [--out runs/reproduce]
+A run with a finished ``judge.json`` is skipped, so the study resumes across
+sessions (an unfinished training resumes from its ``latest.pt``).
+``--skip-train`` never trains: it judges finished trainings and tabulates.
+``--jobs N`` trains N runs at once in subprocesses (one torch thread each;
+their output goes to ``RUN/study.log``). ``--preset paper`` is the paper's
+10,000 episodes per run (days on a CPU); ``--episodes N`` overrides the
+preset's (smoke tests: 2-3 episodes, seconds per run). The generated block of
+``--docs/results.md`` is rewritten from every judged run under ``--out``:
+one section per part, with the machine, dates and wall-clock.
+
+    .venv/bin/python scripts/reproduce_paper.py --part seeds [--seeds 0-9] [--jobs 2] [--out runs/study]
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import concurrent.futures
 import json
+import multiprocessing
+import os
 import platform
+import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import weldcell  # noqa: E402
-from agents import load_policy  # noqa: E402
-from agents.config import get_preset, train_task_options  # noqa: E402
-from agents.trainer import Trainer  # noqa: E402
-from weldcell.config import TaskConfig  # noqa: E402
-from weldcell.evaluation import evaluate  # noqa: E402
-from weldcell.plotting import plot_reward_curves, plot_trajectories, read_returns  # noqa: E402
-from weldcell.policies import make_policy  # noqa: E402
+from agents.config import DEFAULT_PRESET, PRESETS, get_preset  # noqa: E402
+from agents.study import (  # noqa: E402
+    JUDGE_EPISODES, JUDGE_START_JITTER_M, RunInterrupted, StudyRun, describe_failures, judge_env, read_eval_rows,
+    read_judged, reference_metrics, run_study_run,
+)
+from weldcell.errors import WeldcellError  # noqa: E402
+from weldcell.files import atomic_write  # noqa: E402
 from weldcell.rewards import WEIGHT_PRESETS  # noqa: E402
-from weldcell.scene import load_scene  # noqa: E402
 
+PARTS = ("seeds", "weights", "layouts", "figures")
 LAYOUTS = ("paper", "paper_b")
-START_JITTER_M = 0.05
+DEFAULT_WEIGHTS = "equal"
+# Generated cells of the layouts part: (robots, arcs, obstacles, generator seed). Seeds fixed so the XML is
+# the same wherever it is generated; every one of these fits, and greedy and the planner weld all arcs in it.
+GENERATED = ((2, 4, 0, 1), (2, 5, 2, 2), (3, 6, 1, 3), (3, 7, 3, 4), (4, 8, 4, 5))
+PAPER_RUN_MINUTES = 8.0
+"""Wall-clock of one default-preset run on paper on 2 shared cores (5-8 min): --layout-minutes becomes episodes by it."""
 BEGIN, END = "<!-- BEGIN GENERATED by scripts/reproduce_paper.py -->", "<!-- END GENERATED -->"
+SCRIPT = ".venv/bin/python scripts/reproduce_paper.py"
+PART_TIME = {"seeds": "1-1.5 h", "weights": "4-6 h", "layouts": "2.5-3 h", "figures": "seconds"}
+"""How long each part takes on 2 cores with --jobs 1, for the line of a part not yet run."""
 
 
-def train_run(out: Path, preset: str, weights: str, seed: int, episodes: int | None, skip: bool, scene: str = "paper") -> dict:
-    """Train one run (or reuse it with --skip-train); returns what the tables need about training."""
-    task = {"weights": weights, "start_jitter_m": START_JITTER_M}
-    summary_path = out / "train_summary.json"
-    if skip and summary_path.exists():
-        return json.loads(summary_path.read_text())
-    config = dataclasses.replace(get_preset(preset), seed=seed)
-    if episodes is not None:
-        config = dataclasses.replace(config, episodes=episodes)
-    resume = (out / "checkpoints" / "latest.pt").exists()
-    # Evaluation on the task as given; training adds the preset's training-only task options.
-    train_task, eval_task = TaskConfig(**train_task_options(preset, task)), TaskConfig(**task)
-    trainer = Trainer(config, scene, train_task=train_task, eval_task=eval_task, run_dir=out, resume=resume, preset=preset)
-    print(f"== training {out.name} on {scene}: preset {preset}, weights {weights} {WEIGHT_PRESETS[weights]}, seed {seed}")
-    result = trainer.train(progress=sys.stderr.isatty())
-    if result.interrupted:
-        raise SystemExit(f"interrupted; rerun the same command to continue {out}")
-    summary = {
-        "run": str(out),
-        "scene": scene,
-        "weights": weights,
-        "seed": seed,
-        "episodes": result.episodes,
-        "env_steps": result.env_steps,
-        "updates": result.updates,
-        "wall_s": result.wall_s,
-        "env_steps_per_s": result.env_steps_per_s,
-        "updates_per_s": result.updates_per_s,
-        "best_episode": (result.best_metrics or {}).get("episode"),
-        "best_checkpoint": str(result.best_checkpoint),
-        "batch_size": config.batch_size,
-    }
-    summary_path.write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
+# --- small helpers ------------------------------------------------------------------------
 
 
-def evaluate_on(checkpoint: Path | None, weights: str, layout: str, episodes: int):
-    env = weldcell.parallel_env(layout, weights=weights, start_jitter_m=START_JITTER_M)
-    policy = load_policy(checkpoint, device="cpu") if checkpoint else make_policy("greedy")
-    return evaluate(env, policy, episodes, seed=0, label=str(checkpoint or "greedy"), planner_ratios=True)
+def parse_seeds(text: str, option: str) -> list[int]:
+    """"0-9", "0,3,5" or "0-2,7" -> the seeds, in order, without repeats; ValueError names ``option``."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.strip().partition("-")
+            for s in range(int(lo), int(hi or lo) + 1):
+                if s not in seeds:
+                    seeds.append(s)
+    except ValueError:
+        raise ValueError(f"{option} {text!r}: give seeds like 0-9, 0,3,5 or 0-2,7") from None
+    if not seeds:
+        raise ValueError(f"{option} {text!r} names no seed; give e.g. 0-9")
+    return seeds
 
 
-def pct(x: float) -> str:
-    return f"{100 * x:.0f}%"
+def machine() -> str:
+    """CPU model and cores, for the record of a part."""
+    model = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "")
+    except OSError:
+        pass
+    return f"{model or platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
-def fmt(x, digits=1) -> str:
+def write_json(path: Path, data: Any) -> None:
+    text = json.dumps(data, indent=2) + "\n"
+    atomic_write(path, lambda f: f.write(text.encode()))
+
+
+def read_json(path: Path, default: Any) -> Any:
+    return json.loads(path.read_text()) if path.is_file() else default
+
+
+def pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.0f} %"
+
+
+def fmt(x: float | None, digits: int = 1) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--full", action="store_true", help="the paper preset: 10,000 episodes per run (days on CPU)")
-    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "reproduce", help="folder of the runs")
-    parser.add_argument("--seeds", default="0,1,2", help="seeds of the default-weights runs (default: 0,1,2)")
-    parser.add_argument("--episodes", type=int, default=None, help="episodes per run (default: the preset's)")
-    parser.add_argument("--eval-episodes", type=int, default=100, help="evaluation episodes per layout (default: 100)")
-    parser.add_argument("--skip-train", action="store_true", help="reuse finished runs, only evaluate and write")
-    parser.add_argument("--docs", type=Path, default=ROOT / "docs", help="where results.md and figures/ go")
-    args = parser.parse_args()
+def minutes(seconds: float | None) -> str:
+    return "-" if seconds is None else f"{seconds / 60:.1f}"
 
-    preset = "paper" if args.full else "fast"
-    seeds = [int(s) for s in args.seeds.split(",")]
+
+def mean(values: list[float | None]) -> float | None:
+    values = [v for v in values if v is not None]
+    return sum(values) / len(values) if values else None
+
+
+def shown(path: Path) -> str:
+    """A path as the docs show it: relative to the repository when inside it."""
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
+
+
+# --- references: greedy and the planner on the judged episodes ----------------------------------
+
+
+class References:
+    """Greedy's and the planner's metrics per (scene, weights) on the judged episodes, cached in --out/references.json."""
+
+    def __init__(self, out: Path) -> None:
+        self.path = out / "references.json"
+        self.data: dict[str, Any] = read_json(self.path, {})
+
+    def get(self, scene: str, weights: str) -> dict[str, Any]:
+        key = f"{scene}|{weights}"
+        if key not in self.data:
+            print(f"== greedy and planner on {shown(Path(scene)) if scene.endswith('.xml') else scene}, weights {weights}, "
+                  f"{JUDGE_EPISODES} episodes", flush=True)
+            env = judge_env(scene, weights)
+            self.data[key] = {name: reference_metrics(name, scene, weights, env=env) for name in ("greedy", "planner")}
+            write_json(self.path, self.data)
+        return self.data[key]
+
+
+# --- running the runs of a part ---------------------------------------------------------------
+
+
+def run_specs(specs: list[StudyRun], jobs: int) -> tuple[dict[str, dict | None], list[str], list[str]]:
+    """Train and judge what is not judged yet (up to ``jobs`` at once) -> (judge.json by label, trained, judged)."""
+    results: dict[str, dict | None] = {}
+    todo = []
+    for spec in specs:
+        done = read_judged(spec.run_dir)
+        if done is not None:
+            results[spec.label] = done
+        else:
+            todo.append(spec)
+    if len(results):
+        print(f"== {len(results)} run(s) already judged, skipped: {', '.join(results)}")
+    trained = [s.label for s in todo if s.train and not (s.run_dir / "trained.json").is_file()]
+    judged: list[str] = []
+    failures: list[str] = []
+
+    def finished(spec: StudyRun, result: dict | None) -> None:
+        results[spec.label] = result
+        if result is None:
+            print(f"== {spec.label}: not trained (--skip-train): missing from the tables")
+        else:
+            judged.append(spec.label)
+
+    if jobs <= 1 or len(todo) <= 1:
+        for spec in todo:
+            try:
+                finished(spec, run_study_run(spec))
+            except WeldcellError as exc:
+                failures.append(f"{spec.label}: {exc}")
+                print(f"== FAILED {spec.label}: {exc}", flush=True)
+    else:
+        for spec in todo:
+            spec.log_file, spec.threads = True, 1  # side by side: a log each, one physics thread each
+        with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(run_study_run, spec): spec for spec in todo}
+            print(f"== {len(todo)} run(s), {jobs} at a time; each writes RUN/study.log", flush=True)
+            try:
+                for future in concurrent.futures.as_completed(futures):
+                    spec = futures[future]
+                    try:
+                        finished(spec, future.result())
+                        print(f"== done {spec.label}: {outcome(results[spec.label])}", flush=True)
+                    except WeldcellError as exc:
+                        failures.append(f"{spec.label}: {exc}")
+                        print(f"== FAILED {spec.label}: {exc} (log: {spec.run_dir / 'study.log'})", flush=True)
+            except KeyboardInterrupt:
+                print("== interrupted: the running trainings save their latest.pt; rerun the same command to continue", flush=True)
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise SystemExit(130) from None
+            except RunInterrupted as exc:
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise SystemExit(f"{exc}") from None
+    if failures:
+        print("== failed runs:\n  " + "\n  ".join(failures), flush=True)
+    return results, [t for t in trained if t in judged], judged
+
+
+def outcome(judged: dict | None) -> str:
+    """A run's result in a few words, for the terminal."""
+    if judged is None:
+        return "not trained"
+    tts = judged["trace"]["time_to_solve_s"]
+    return (f"best {'solved' if judged['best']['solved'] else 'not solved'}, final {'solved' if judged['final']['solved'] else 'not solved'}, "
+            f"time to solve {'-' if tts is None else f'{tts / 60:.1f} min'}")
+
+
+def record_session(out: Path, part: str, specs: list[StudyRun], started: float, jobs: int, trained: list[str], judged: list[str]) -> None:
+    """Append this session to --out/<part>/part.json when it trained or judged something; keep the runs asked for."""
+    path = out / part / "part.json"
+    record = read_json(path, {"sessions": []})
+    record["requested"] = [s.label for s in specs]
+    if trained or judged:
+        record["sessions"].append({
+            "date": time.strftime("%Y-%m-%d %H:%M"), "machine": machine(), "wall_s": time.time() - started,
+            "jobs": jobs, "trained": trained, "judged": judged,
+        })
+    write_json(path, record)
+
+
+def warn_reused(spec: StudyRun, judged: dict | None) -> None:
+    """A finished run trained with another preset or length than this command asks for is reused, loudly."""
+    if judged is None:
+        return
+    wanted = spec.train_config().episodes
+    if judged["preset"] != spec.preset or judged.get("config_episodes") != wanted:
+        print(f"WARNING: {spec.label} was trained with preset {judged['preset']}, {judged.get('config_episodes')} episodes; "
+              f"this command asks for {spec.preset}, {wanted}: it is reused (delete {spec.run_dir} or pick another --out to retrain)")
+
+
+def base_spec(args, refs: References, part: str, name: str, scene: str, weights: str, seed: int, episodes: int | None) -> StudyRun:
+    return StudyRun(
+        part=part, name=name, run_dir=args.out / part / f"{name}_seed{seed}", scene=scene, weights=weights, seed=seed,
+        preset=args.preset, greedy_makespan=refs.get(scene, weights)["greedy"]["makespan_steps_mean"],
+        episodes=episodes, train=not args.skip_train,
+    )
+
+
+def run_part(args, part: str, specs: list[StudyRun], started: float) -> dict[str, dict | None]:
+    """Train and judge a part's runs; ``started``: when the part began (its references included)."""
+    print(f"=== part {part}: {len(specs)} run(s) under {shown(args.out / part)}", flush=True)
+    results, trained, judged = run_specs(specs, args.jobs)
+    for spec in specs:
+        warn_reused(spec, results.get(spec.label))
+    record_session(args.out, part, specs, started, args.jobs, trained, judged)
+    print(f"=== part {part}: {time.time() - started:.0f} s", flush=True)
+    return results
+
+
+def part_seeds(args, refs: References) -> None:
     started = time.time()
-    runs: dict[tuple[str, int], dict] = {}
-    for weights in WEIGHT_PRESETS:  # the weights study, seed 0 (or the first seed)
-        runs[(weights, seeds[0])] = train_run(args.out / f"{weights}_seed{seeds[0]}", preset, weights, seeds[0], args.episodes, args.skip_train)
-    for seed in seeds[1:]:  # more seeds of the default weights, for the targets
-        runs[("equal", seed)] = train_run(args.out / f"equal_seed{seed}", preset, "equal", seed, args.episodes, args.skip_train)
-    # Fig. 2B's layout, learned on its own (a policy trained on paper has never seen these obstacles).
-    runs[("paper_b", seeds[0])] = train_run(
-        args.out / f"paper_b_equal_seed{seeds[0]}", preset, "equal", seeds[0], args.episodes, args.skip_train, scene="paper_b"
+    specs = [base_spec(args, refs, "seeds", f"{DEFAULT_WEIGHTS}_paper", "paper", DEFAULT_WEIGHTS, s, args.episodes) for s in args.seeds]
+    run_part(args, "seeds", specs, started)
+
+
+def part_weights(args, refs: References) -> None:
+    started = time.time()
+    specs = [
+        base_spec(args, refs, "weights", f"{weights}_{layout}", layout, weights, s, args.episodes)
+        for weights in WEIGHT_PRESETS for layout in LAYOUTS for s in args.weight_seeds
+    ]
+    run_part(args, "weights", specs, started)
+
+
+def layout_name(robots: int, arcs: int, obstacles: int, seed: int) -> str:
+    return f"gen{seed}_{robots}r{arcs}a{obstacles}o"
+
+
+def layout_scenes(out: Path) -> list[tuple[str, Path, tuple[int, int, int, int]]]:
+    """The generated cells, written once under --out/layouts/scenes/ (an existing file is kept: its runs trained on it)."""
+    from weldcell.generator import generate_scene, write_scene
+    from weldcell.scene import load_scene
+
+    scenes = []
+    for robots, arcs, obstacles, seed in GENERATED:
+        name = layout_name(robots, arcs, obstacles, seed)
+        path = out / "layouts" / "scenes" / f"{name}.xml"
+        if not path.is_file():  # as `weldcell scene generate --robots R --arcs A --obstacles O --seed S --out PATH`
+            write_scene(generate_scene(robots, arcs, obstacles, seed), path)
+            load_scene(path)  # the written file passes the same check as any user scene
+        scenes.append((name, path, (robots, arcs, obstacles, seed)))
+    return scenes
+
+
+def layout_episodes(args) -> int:
+    """--layout-minutes as episodes: the preset's episodes scaled by the budget over a paper run's minutes."""
+    if args.episodes is not None:
+        return args.episodes
+    config = get_preset(args.preset)
+    every = max(config.eval_every_episodes, 1)
+    return max(every, round(config.episodes * args.layout_minutes / PAPER_RUN_MINUTES / every) * every)
+
+
+def part_layouts(args, refs: References) -> None:
+    started = time.time()
+    episodes = layout_episodes(args)
+    specs = [
+        base_spec(args, refs, "layouts", name, str(path), DEFAULT_WEIGHTS, s, episodes)
+        for name, path, _ in layout_scenes(args.out) for s in args.layout_seeds
+    ]
+    run_part(args, "layouts", specs, started)
+    record = read_json(args.out / "layouts" / "part.json", {})
+    record.update(minutes=args.layout_minutes, episodes=episodes)
+    write_json(args.out / "layouts" / "part.json", record)
+
+
+# --- figures ------------------------------------------------------------------------------
+
+
+def judged_runs(out: Path, part: str) -> list[dict]:
+    """Every judged run of a part, by name then seed."""
+    folder = out / part
+    runs = [read_judged(d) for d in sorted(folder.glob("*_seed*")) if (d / "judge.json").is_file()] if folder.is_dir() else []
+    return sorted(runs, key=lambda r: (r["name"], r["seed"]))
+
+
+def first_run(out: Path, candidates: list[tuple[str, str]]) -> dict | None:
+    """The lowest-seed judged run of the first (part, name) of ``candidates`` that has one."""
+    for part, name in candidates:
+        runs = [r for r in judged_runs(out, part) if r["name"] == name]
+        if runs:
+            return runs[0]
+    return None
+
+
+def plot_seed_curves(out: Path, docs: Path) -> Path | None:
+    """The seeds part's training evaluations: success rate against training wall-clock, one line per seed."""
+    from weldcell.plotting import plot_eval_curves
+
+    runs = judged_runs(out, "seeds")
+    if not runs:
+        return None
+    curves = {}
+    for r in runs:
+        rows = read_eval_rows(r["run"])
+        curves[f"seed {r['seed']}"] = ([row["wall_s"] / 60 for row in rows], [row["success_rate"] for row in rows])
+    return plot_eval_curves(
+        curves, docs / "figures" / "eval_curves_seeds.png", target=0.9,
+        title=f"Training evaluations on paper ({runs[0]['preset']} preset, {len(runs)} seeds; 90 % line)",
     )
 
-    print("== evaluating")
-    evaluations = {}
-    for (weights, seed), run in runs.items():
-        for layout in LAYOUTS:
-            ev = evaluate_on(Path(run["best_checkpoint"]), run["weights"], layout, args.eval_episodes)
-            ev.write_json(Path(run["run"]) / f"eval_best_{layout}.json")
-            evaluations[(weights, seed, layout)] = ev
-            m = ev.metrics
-            print(f"{weights:>9} seed {seed} {layout:>7}: completion {pct(m['completion_rate'])}, obstacle-free "
-                  f"{pct(m['obstacle_free_rate'])}, makespan {fmt(m['makespan_steps_mean'])}")
-    greedy = {layout: evaluate_on(None, "equal", layout, args.eval_episodes) for layout in LAYOUTS}
 
-    figures = args.docs / "figures"
-    figures.mkdir(parents=True, exist_ok=True)
-    fig1b = plot_reward_curves(
-        {f"k = {','.join(f'{k:g}' for k in WEIGHT_PRESETS[w])}": read_returns(runs[(w, seeds[0])]["run"]) for w in WEIGHT_PRESETS},
-        figures / "fig1b_rewards.png",
-        title=f"Fig. 1B: cumulative reward, four weight sets ({preset} preset, seed {seeds[0]})",
-    )
-    seeds_fig = plot_reward_curves(
-        {f"seed {s}": read_returns(runs[("equal", s)]["run"]) for s in seeds},
-        figures / "rewards_seeds.png",
-        title=f"Cumulative reward, k = 1,1,1, {len(seeds)} seeds ({preset} preset)",
-    )
-    fig2 = []
-    for layout, run_key, name, trained in (
-        ("paper", ("equal", seeds[0]), "fig2a_paper", "paper"),
-        ("paper_b", ("paper_b", seeds[0]), "fig2b_paper_b", "paper_b"),
-        ("paper_b", ("equal", seeds[0]), "paper_b_by_paper_policy", "paper"),
-    ):
-        ev = evaluate(
-            weldcell.parallel_env(layout, start_jitter_m=0.0),
-            load_policy(runs[run_key]["best_checkpoint"], device="cpu"),
-            1,
-            record_trajectories=True,
+def part_figures(args) -> None:
+    """Fig. 1B and Fig. 2A / 2B from the runs that exist; the list goes to --out/figures/part.json."""
+    import weldcell
+    from agents import load_policy
+    from weldcell.evaluation import evaluate
+    from weldcell.plotting import plot_reward_curves, plot_trajectories, read_returns
+    from weldcell.scene import load_scene
+
+    started = time.time()
+    figures_dir = args.docs / "figures"
+    made, missing = [], []
+    weight_runs = {w: first_run(args.out, [("weights", f"{w}_paper")]) for w in WEIGHT_PRESETS}
+    if all(weight_runs.values()):
+        path = plot_reward_curves(
+            {f"k = {','.join(f'{k:g}' for k in WEIGHT_PRESETS[w])}": read_returns(r["run"]) for w, r in weight_runs.items()},
+            figures_dir / "fig1b_rewards.png",
+            title=f"Fig. 1B: cumulative reward, four weight sets on paper ({args.preset} preset, seed {weight_runs['equal']['seed']})",
         )
+        made.append({"file": path.name, "caption": "Fig. 1B: cumulative reward per episode of the four weight sets on `paper`",
+                     "runs": [shown(Path(r["run"])) for r in weight_runs.values()]})
+    else:
+        missing.append("Fig. 1B needs the weights part's runs on paper")
+    paper_run = first_run(args.out, [("seeds", f"{DEFAULT_WEIGHTS}_paper"), ("weights", f"{DEFAULT_WEIGHTS}_paper")])
+    paper_b_run = first_run(args.out, [("weights", f"{DEFAULT_WEIGHTS}_paper_b")])
+    for layout, run, name, trained in (
+        ("paper", paper_run, "fig2a_paper", "paper"),
+        ("paper_b", paper_b_run, "fig2b_paper_b", "paper_b"),
+        ("paper_b", paper_run, "paper_b_by_paper_policy", "paper"),
+    ):
+        if run is None:
+            missing.append(f"{name} needs a run trained on {trained}")
+            continue
+        checkpoint = Path(run["run"]) / "checkpoints" / "best.pt"
+        ev = evaluate(weldcell.parallel_env(layout, weights=run["weights"], start_jitter_m=0.0), load_policy(checkpoint, device="cpu"),
+                      1, record_trajectories=True)
         e = ev.episodes[0]
         status = f"{e.arcs_welded} arcs welded in {e.steps} steps" + (
             ", no contact" if not (e.obstacle_collision or e.robot_collision) else f", {e.obstacle_contact_steps} obstacle contact steps"
         )
-        title = f"{layout} (trained on {trained})\n{status}, path {sum(e.path_length_m):.2f} m"
-        fig2.append(plot_trajectories(load_scene(layout), e.trajectory, figures / f"{name}.png", title))
+        title = f"{layout} (trained on {trained}, seed {run['seed']}, best checkpoint)\n{status}, path {sum(e.path_length_m):.2f} m"
+        path = plot_trajectories(load_scene(layout), e.trajectory, figures_dir / f"{name}.png", title)
+        made.append({"file": path.name, "caption": f"`{layout}` by the policy trained on `{trained}` (no start jitter)",
+                     "runs": [shown(Path(run["run"]))]})
+    record = read_json(args.out / "figures" / "part.json", {"sessions": []})
+    record.update(figures=made, missing=missing)
+    record["sessions"].append({"date": time.strftime("%Y-%m-%d %H:%M"), "machine": machine(), "wall_s": time.time() - started, "jobs": 1})
+    write_json(args.out / "figures" / "part.json", record)
+    for m in missing:
+        print(f"== figures: skipped, {m}")
+    print(f"== figures: {', '.join(m['file'] for m in made) or 'none'} in {figures_dir}")
 
-    write_results(args, preset, seeds, runs, evaluations, greedy, [fig1b, seeds_fig, *fig2], time.time() - started)
-    print(f"== done in {(time.time() - started) / 60:.1f} min; tables in {args.docs / 'results.md'}")
-    return 0
+
+# --- docs/results.md -------------------------------------------------------------------------
 
 
-def write_results(args, preset, seeds, runs, evaluations, greedy, figures, wall_s) -> None:
-    if args.skip_train:  # the trainings were reused: say how long they took when they ran
-        trained_min = sum(run["wall_s"] for run in runs.values()) / 60
-        duration = f"this evaluation {wall_s / 60:.0f} min, the reused trainings {trained_min:.0f} min"
-    else:
-        duration = f"whole script {wall_s / 60:.0f} min"
+def session_line(out: Path, part: str, runs: list[dict]) -> str:
+    """Where, when and how long a part ran, from --out/<part>/part.json and its runs."""
+    record = read_json(out / part / "part.json", {"sessions": []})
+    sessions = record["sessions"]
+    requested = record.get("requested", [])
+    if not sessions:
+        return "Sessions: none recorded."
+    dates = sorted({s["date"][:10] for s in sessions})
+    wall = sum(s["wall_s"] for s in sessions)
+    jobs = sorted({s["jobs"] for s in sessions})
+    line = (f"Ran on {sessions[-1]['machine']}, {' to '.join([dates[0], dates[-1]] if len(dates) > 1 else dates)}, "
+            f"{len(sessions)} session(s) with --jobs {'/'.join(map(str, jobs))}: {minutes(wall)} min wall-clock")
+    if runs:
+        line += (f"; training {minutes(sum(r['train_wall_s'] for r in runs))} min and judging "
+                 f"{minutes(sum(r['judge_wall_s'] for r in runs))} min summed over the {len(runs)} runs")
+    line += "."
+    if requested and len(runs) < len(requested):
+        done = {f"{part}/{Path(r['run']).name}" for r in runs}
+        line += f" Judged {len(runs)} of the {len(requested)} runs asked for; missing: {', '.join(x for x in requested if x not in done)}."
+    return line
+
+
+def solved_cell(j: dict) -> str:
+    return "yes" if j["solved"] else "no: " + describe_failures(j["metrics"], j["greedy_makespan"], tuple(j["failed"]))
+
+
+def metric_cells(m: dict, planner_path: float | None) -> list[str]:
+    ratio = None if not planner_path else m["path_length_m_total"] / planner_path
+    return [pct(m["completion_rate"]), pct(m["obstacle_free_rate"]), pct(m["robot_collision_rate"]),
+            fmt(m["makespan_steps_mean"]), fmt(m["path_length_m_total"], 2), fmt(ratio, 2)]
+
+
+def row(cells: list[Any]) -> str:
+    return "| " + " | ".join(str(c) for c in cells) + " |"
+
+
+def section_seeds(out: Path, refs: References) -> list[str]:
+    runs = judged_runs(out, "seeds")
+    head = ["### Seeds: the default preset on `paper`, default weights (1, 1, 1)", ""]
+    if not runs:
+        return head + [f"Not run yet: `{SCRIPT} --part seeds --seeds 0-9` (about {PART_TIME['seeds']} on 2 cores).", ""]
+    ref = refs.data.get(f"paper|{DEFAULT_WEIGHTS}")
+    greedy, planner = (ref["greedy"], ref["planner"]) if ref else (None, None)
+    planner_path = planner["path_length_m_total"] if planner else None
+    episodes = sorted({r["episodes"] for r in runs})
+    lines = head + [
+        session_line(out, "seeds", runs) + f" Preset `{runs[0]['preset']}`, {'/'.join(map(str, episodes))} episodes per run.",
+        "",
+        "| seed | checkpoint | solved | time to solve (min) | min success after | completion | obstacle-free | robot contact | makespan | path (m) | path / planner |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in runs:
+        trace = r["trace"]
+        lines.append(row([r["seed"], f"best (episode {r.get('best_episode', '?')})", solved_cell(r["best"]),
+                          minutes(trace["time_to_solve_s"]), pct(trace["min_success_after"]),
+                          *metric_cells(r["best"]["metrics"], planner_path)]))
+        lines.append(row(["", f"final (episode {r['episodes']})", solved_cell(r["final"]), "", "",
+                          *metric_cells(r["final"]["metrics"], planner_path)]))
+    for name, m in (("greedy", greedy), ("planner", planner)):
+        if m is not None:
+            lines.append(row([name, "", "", "", "", *metric_cells(m, planner_path)]))
+    n = len(runs)
+    times = [r["trace"]["time_to_solve_s"] for r in runs if r["trace"]["time_to_solve_s"] is not None]
+    stable = [r for r in runs if r["trace"]["stable"]]
+    lines += [
+        "",
+        f"**Summary.** Solved (some judged policy) in {len(times)}/{n} seeds"
+        + (f", time to solve median {statistics.median(times) / 60:.1f} min, max {max(times) / 60:.1f} min" if times else "")
+        + f"; best checkpoint solved {sum(r['best']['solved'] for r in runs)}/{n}; final checkpoint solved "
+        f"{sum(r['final']['solved'] for r in runs)}/{n}; every policy judged after the first solved one at >= 90 % success: "
+        f"{len(stable)}/{len(times)}. Greedy makespan {fmt(greedy and greedy['makespan_steps_mean'])}, planner "
+        f"{fmt(planner and planner['makespan_steps_mean'])} steps and {fmt(planner_path, 2)} m.",
+        "",
+        "![eval_curves_seeds](figures/eval_curves_seeds.png)",
+        "",
+    ]
+    return lines
+
+
+def section_weights(out: Path, refs: References) -> list[str]:
+    runs = judged_runs(out, "weights")
+    head = ["### Weights: the four weight sets of eq. (2) on `paper` and `paper_b`, each trained on its own layout", ""]
+    if not runs:
+        return head + [f"Not run yet: `{SCRIPT} --part weights --weight-seeds 0-4` (about {PART_TIME['weights']} on 2 cores).", ""]
+    lines = head + [
+        session_line(out, "weights", runs) + " Means over the seeds of the best checkpoints.",
+        "",
+        "| weights (k1,k2,k3) | layout | seeds | solved best | solved final | completion | obstacle-free | robot contact | makespan | path (m) | path / planner |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for weights, k in WEIGHT_PRESETS.items():
+        for layout in LAYOUTS:
+            group = [r for r in runs if r["weights"] == weights and r["scene"] == layout]
+            if not group:
+                continue
+            ref = refs.data.get(f"{layout}|{weights}")
+            planner_path = ref["planner"]["path_length_m_total"] if ref else None
+            path = mean([r["best"]["metrics"]["path_length_m_total"] for r in group])
+            lines.append(row([
+                f"{weights} ({','.join(f'{x:g}' for x in k)})", layout, ",".join(str(r["seed"]) for r in group),
+                f"{sum(r['best']['solved'] for r in group)}/{len(group)}", f"{sum(r['final']['solved'] for r in group)}/{len(group)}",
+                *[pct(mean([r["best"]["metrics"][key] for r in group])) for key in ("completion_rate", "obstacle_free_rate", "robot_collision_rate")],
+                fmt(mean([r["best"]["metrics"]["makespan_steps_mean"] for r in group])), fmt(path, 2),
+                fmt(None if not planner_path or path is None else path / planner_path, 2),
+            ]))
+    for layout in LAYOUTS:
+        ref = refs.data.get(f"{layout}|{DEFAULT_WEIGHTS}")
+        if ref:
+            for name in ("greedy", "planner"):
+                m = ref[name]
+                lines.append(row([name, layout, "", "", "", *metric_cells(m, ref["planner"]["path_length_m_total"])]))
+    return lines + [""]
+
+
+def section_layouts(out: Path, refs: References) -> list[str]:
+    runs = judged_runs(out, "layouts")
+    head = ["### Layouts: generated cells, a fixed training budget", ""]
+    if not runs:
+        return head + [f"Not run yet: `{SCRIPT} --part layouts --layout-seeds 0-2` (about {PART_TIME['layouts']} on 2 cores).", ""]
+    record = read_json(out / "layouts" / "part.json", {})
+    budget = record.get("minutes")
+    lines = head + [
+        session_line(out, "layouts", runs)
+        + (f" Budget {budget:g} min per run, given as {record.get('episodes')} episodes (the trainer has no wall-clock limit): "
+           "the wall-clock column is what each run took." if budget else ""),
+        "",
+        "| layout | robots / arcs / obstacles | seeds | episodes | train (min) | planner makespan | greedy makespan | solved | best solved | final solved | time to solve (min) |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for robots, arcs, obstacles, gen_seed in GENERATED:
+        name = layout_name(robots, arcs, obstacles, gen_seed)
+        group = [r for r in runs if r["name"] == name]
+        if not group:
+            continue
+        ref = refs.data.get(f"{group[0]['scene']}|{DEFAULT_WEIGHTS}")
+        walls = [r["train_wall_s"] for r in group]
+        n = len(group)
+        lines.append(row([
+            f"`{name}` (generator seed {gen_seed})", f"{robots} / {arcs} / {obstacles}", ",".join(str(r["seed"]) for r in group),
+            "/".join(sorted({str(r["episodes"]) for r in group})),
+            " / ".join(minutes(w) for w in walls) + (" (over budget)" if budget and max(walls) > 60 * budget else ""),
+            fmt(ref and ref["planner"]["makespan_steps_mean"]), fmt(ref and ref["greedy"]["makespan_steps_mean"]),
+            f"{sum(r['trace']['time_to_solve_s'] is not None for r in group)}/{n}",
+            f"{sum(r['best']['solved'] for r in group)}/{n}", f"{sum(r['final']['solved'] for r in group)}/{n}",
+            " / ".join(minutes(r["trace"]["time_to_solve_s"]) for r in group),
+        ]))
+    return lines + ["", f"The cells' files are under `{shown(out / 'layouts' / 'scenes')}`; \"solved\": some judged policy of the run.", ""]
+
+
+def section_figures(out: Path, docs: Path) -> list[str]:
+    record = read_json(out / "figures" / "part.json", {})
+    head = ["### Figures", ""]
+    figures = [f for f in record.get("figures", []) if (docs / "figures" / f["file"]).is_file()]
+    if not figures:
+        return head + [f"Not run yet: `{SCRIPT} --part figures` (seconds, from the runs of the other parts).", ""]
+    lines = head
+    if record.get("missing"):
+        lines += ["Not drawn (no run for them yet): " + "; ".join(record["missing"]) + ".", ""]
+    for f in figures:
+        lines += [f"{f['caption']} (from {', '.join(f'`{r}`' for r in f['runs'])}):", "", f"![{Path(f['file']).stem}](figures/{f['file']})", ""]
+    return lines
+
+
+def write_results(args, refs: References) -> Path:
+    """Rewrite the generated block of --docs/results.md from every judged run under --out; keep the rest of the file."""
+    if judged_runs(args.out, "seeds"):
+        plot_seed_curves(args.out, args.docs)
     lines = [
         BEGIN,
         "",
-        f"Generated {time.strftime('%Y-%m-%d %H:%M')} on {platform.machine()} / Python {platform.python_version()}, "
-        f"preset `{preset}`, start jitter ±{START_JITTER_M} m, {args.eval_episodes} evaluation episodes per layout "
-        f"(deterministic policy, best checkpoint), {duration}.",
+        f"Generated {time.strftime('%Y-%m-%d %H:%M')} by `scripts/reproduce_paper.py` from the runs under `{shown(args.out)}`. "
+        f"Every checkpoint is judged on {JUDGE_EPISODES} deterministic episodes, start jitter ±{JUDGE_START_JITTER_M} m, start "
+        "seeds 0..99 (training selected on seeds from 1,000,000 up). *Solved*: completion >= 98 %, obstacle-free >= 98 %, "
+        "robot contact <= 2 % and a mean makespan no worse than greedy's on the same episodes (`agents/study.py`). "
+        "*Time to solve*: training wall-clock until the first evaluated policy that is solved when judged so; "
+        "*min success after*: the lowest success rate of the policies judged after it (target >= 90 %).",
         "",
-        "### Targets: default weights (1, 1, 1) on `paper`, one row per seed",
-        "",
-        "| seed | train wall-clock | episodes | best at | completion | obstacle-free | robot contact | makespan | greedy makespan | makespan / planner | path length (m) | updates/s | env steps/s |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        *section_seeds(args.out, refs),
+        *section_weights(args.out, refs),
+        *section_layouts(args.out, refs),
+        *section_figures(args.out, args.docs),
+        END,
     ]
-    g = greedy["paper"].metrics
-    for seed in seeds:
-        run, m = runs[("equal", seed)], evaluations[("equal", seed, "paper")].metrics
-        lines.append(
-            f"| {seed} | {run['wall_s'] / 60:.1f} min | {run['episodes']} | {run['best_episode']} | {pct(m['completion_rate'])} | "
-            f"{pct(m['obstacle_free_rate'])} | {pct(m['robot_collision_rate'])} | {fmt(m['makespan_steps_mean'])} | "
-            f"{fmt(g['makespan_steps_mean'])} | {fmt(m['makespan_ratio_mean'], 3)} | {m['path_length_m_total']:.2f} | "
-            f"{run['updates_per_s']:.0f} | {run['env_steps_per_s']:.0f} |"
-        )
-    lines += [
-        "",
-        "### The four weight sets, trained on `paper`, evaluated on both layouts (seed " + str(seeds[0]) + ")",
-        "",
-        "| weights (k1,k2,k3) | layout | completion | arcs/episode | obstacle-free | robot contact | makespan | makespan / planner | path length (m) | path / planner | return |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    rows = [(f"{w} ({','.join(f'{x:g}' for x in k)})", w) for w, k in WEIGHT_PRESETS.items()]
-    rows.append(("equal (1,1,1), trained on paper_b", "paper_b"))
-    for label, key in rows:
-        for layout in LAYOUTS:
-            m = evaluations[(key, seeds[0], layout)].metrics
-            lines.append(
-                f"| {label} | {layout} | {pct(m['completion_rate'])} | {m['arcs_welded_mean']:.2f} | "
-                f"{pct(m['obstacle_free_rate'])} | {pct(m['robot_collision_rate'])} | {fmt(m['makespan_steps_mean'])} | "
-                f"{fmt(m['makespan_ratio_mean'], 3)} | {m['path_length_m_total']:.2f} | {fmt(m['path_length_ratio_mean'], 3)} | {m['return_mean']:.1f} |"
-            )
-    for layout in LAYOUTS:
-        m = greedy[layout].metrics
-        lines.append(
-            f"| greedy (scripted) | {layout} | {pct(m['completion_rate'])} | {m['arcs_welded_mean']:.2f} | {pct(m['obstacle_free_rate'])} | "
-            f"{pct(m['robot_collision_rate'])} | {fmt(m['makespan_steps_mean'])} | {fmt(m['makespan_ratio_mean'], 3)} | "
-            f"{m['path_length_m_total']:.2f} | {fmt(m['path_length_ratio_mean'], 3)} | {m['return_mean']:.1f} |"
-        )
-    lines += ["", "### Figures", ""]
-    for fig in figures:
-        rel = fig.relative_to(args.docs)
-        lines.append(f"![{fig.stem}]({rel.as_posix()})")
-        lines.append("")
-    lines.append(END)
     generated = "\n".join(lines)
-
     path = args.docs / "results.md"
     text = path.read_text() if path.exists() else "# Results\n\n" + BEGIN + "\n" + END + "\n"
     if BEGIN in text and END in text:
@@ -240,7 +624,71 @@ def write_results(args, preset, seeds, runs, evaluations, greedy, figures, wall_
         text = head + generated + tail
     else:
         text = text.rstrip() + "\n\n" + generated + "\n"
-    path.write_text(text)
+    atomic_write(path, lambda f: f.write(text.encode()))
+    return path
+
+
+# --- command line ------------------------------------------------------------------------------
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="\n\n".join(__doc__.split("\n\n")[1:]))
+    parser.add_argument("--part", choices=(*PARTS, "all"), required=True, help="which part of the study to run")
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "study", help="folder of the runs (default: runs/study)")
+    parser.add_argument("--docs", type=Path, default=ROOT / "docs", help="where results.md and figures/ go (default: docs)")
+    parser.add_argument("--preset", default=DEFAULT_PRESET, choices=sorted(PRESETS), help=f"training preset (default: {DEFAULT_PRESET})")
+    parser.add_argument("--seeds", default="0-9", help="seeds of the seeds part (default: 0-9)")
+    parser.add_argument("--weight-seeds", default="0-4", help="seeds of each (weights, layout) of the weights part (default: 0-4)")
+    parser.add_argument("--layout-seeds", default="0-2", help="seeds of each generated layout (default: 0-2)")
+    parser.add_argument("--layout-minutes", type=float, default=10.0,
+                        help=f"training budget per layout run, in minutes, given as episodes (a paper run: {PAPER_RUN_MINUTES:g} min) (default: 10)")
+    parser.add_argument("--episodes", type=int, default=None, help="episodes per run, for every part (default: the preset's; for smoke tests)")
+    parser.add_argument("--jobs", type=int, default=1, help="runs trained at once, in subprocesses (default: 1)")
+    parser.add_argument("--skip-train", action="store_true", help="never train: judge finished trainings and tabulate")
+    args = parser.parse_args()
+    if args.jobs < 1:
+        parser.error(f"--jobs {args.jobs}: give a whole number >= 1")
+    if args.episodes is not None and args.episodes < 1:
+        parser.error(f"--episodes {args.episodes}: give a whole number >= 1, or leave it out for the preset's")
+    if args.layout_minutes <= 0:
+        parser.error(f"--layout-minutes {args.layout_minutes:g}: give a positive number of minutes, e.g. 10")
+    try:
+        args.seeds = parse_seeds(args.seeds, "--seeds")
+        args.weight_seeds = parse_seeds(args.weight_seeds, "--weight-seeds")
+        args.layout_seeds = parse_seeds(args.layout_seeds, "--layout-seeds")
+    except ValueError as exc:
+        parser.error(str(exc))
+    args.out, args.docs = args.out.resolve(), args.docs.resolve()
+
+    import torch
+
+    torch.set_num_threads(1)  # the references' and figures' rollouts: small networks, and the cores are shared
+    started = time.time()
+    refs = References(args.out)
+    parts = PARTS if args.part == "all" else (args.part,)
+    try:
+        for part in parts:
+            if part == "seeds":
+                part_seeds(args, refs)
+            elif part == "weights":
+                part_weights(args, refs)
+            elif part == "layouts":
+                part_layouts(args, refs)
+            else:
+                part_figures(args)
+    except RunInterrupted as exc:
+        print(f"reproduce_paper.py: {exc}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("reproduce_paper.py: interrupted; rerun the same command to continue (judged runs are kept)", file=sys.stderr)
+        return 130
+    except WeldcellError as exc:
+        print(f"reproduce_paper.py: error: {exc}", file=sys.stderr)
+        return 2
+    path = write_results(args, refs)
+    print(f"== done in {(time.time() - started) / 60:.1f} min; tables in {path}")
+    return 0
 
 
 if __name__ == "__main__":

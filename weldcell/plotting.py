@@ -227,3 +227,29 @@ def _save(fig, out) -> Path:
     finally:
         plt.close(fig)
     return out
+
+
+def plot_eval_curves(
+    curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    out: str | os.PathLike,
+    target: float | None = 0.9,
+    xlabel: str = "training wall-clock (min)",
+    ylabel: str = "evaluation success rate",
+    title: str = "Evaluations during training",
+) -> Path:
+    """One line per run of (x, rate in [0, 1]) points, e.g. eval.csv's success_rate against wall-clock, with a dashed ``target`` line."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120, layout="constrained")
+    for k, (label, (x, y)) in enumerate(curves.items()):
+        ax.plot(np.asarray(x, float), 100 * np.asarray(y, float), color=f"C{k % 10}", linewidth=1.4, marker=".", markersize=4, label=label)
+    if target is not None:
+        ax.axhline(100 * target, color="0.3", linestyle="--", linewidth=1.0, label=f"{target:.0%}")
+    ax.set_ylim(-3, 103)
+    ax.margins(x=0.03)
+    ax.set_xlim(left=0)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(f"{ylabel} (%)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8, ncols=2)
+    return _save(fig, out)
