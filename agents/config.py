@@ -269,9 +269,11 @@ FAST_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # before contact (the planner keeps the same margin) brought it to 4 %, with
     # a shorter makespan.
     "clearance_margin_m": 0.03,
-    # r_d (eq. 4) as potential-based shaping, which leaves the best policy unchanged: a robot
-    # no longer gains by waiting outside its capture disc. γ is the preset's discount (0.95).
-    "distance_potential_gamma": 0.95,
+    # Not distance_potential_gamma: r_d as potential-based shaping removes the gain of waiting
+    # outside a capture disc, but its approach signal is 20x weaker; the actors saturated (61 % of
+    # pre-tanh outputs beyond ±2 on the learning-test cell, 19 % without) and learned less
+    # (final checkpoint >= 95 % in 6 of 10 seeds, against 9 of 10); on paper seed 0 no evaluation
+    # in 300 episodes reached 70 % success (docs/learner.md, "Why evaluations collapsed").
 })
 
 TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": FAST_TRAIN_TASK}

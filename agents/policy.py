@@ -85,11 +85,19 @@ def policy_from_payload(payload: dict[str, Any], device: torch.device | str = "c
     except (RuntimeError, KeyError) as exc:
         raise CheckpointError(f"{source}: actor weights do not fit the stored config ({type(exc).__name__}); the file is inconsistent") from None
     actors.to(device).eval()
+    if torch.device(device).type == "cpu":
+        # Acting is a few small matrix products per step, between MuJoCo's rollout threads: a second
+        # OpenMP thread only spins against them (a batched 100-episode evaluation of `paper` took 186 s
+        # with torch's default 2 threads on a busy 2-core machine, 7 s with 1).
+        torch.set_num_threads(1)
     return MADDPGPolicy(actors, payload["agents"], obs_dim, device, source)
 
 
 def load_policy(path: str | os.PathLike, device: str = "auto") -> MADDPGPolicy:
-    """The deterministic actors of a checkpoint (a .pt file or a run folder) as a weldcell Policy."""
+    """The deterministic actors of a checkpoint (a .pt file or a run folder) as a weldcell Policy.
+
+    On the CPU this sets torch to one thread for the process (see :func:`policy_from_payload`).
+    """
     dev = resolve_device(device)
     payload = load_checkpoint(path, map_location=dev)
     return policy_from_payload(payload, dev, str(path))

@@ -151,12 +151,12 @@ def evaluate(
     stop_when: Callable[[list[EpisodeResult]], bool] | None = None,
     planner_ratios: bool = False,
     ratio_max_arcs: int = RATIO_MAX_ARCS,
-    num_envs: int = 1,
+    num_envs: int | None = None,
 ) -> Evaluation:
     """Run ``episodes`` rollouts with reset seeds ``seed, seed+1, ...`` and summarise them.
 
     ``env`` is a single env or a vector env of the cell; ``num_envs`` cells
-    run the episodes side by side (:func:`weldcell.rollout.run_episodes`; the
+    (default: a vector env's own B, else 1) run the episodes side by side (:func:`weldcell.rollout.run_episodes`; the
     per-episode results do not depend on it). ``stop_when(results_so_far)``
     returning True ends the evaluation early (the summary then covers the
     episodes run; ``metrics["episodes"]`` says how many).

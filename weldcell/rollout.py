@@ -280,13 +280,16 @@ def run_episodes(
     return [results[k] for k in sorted(results)]
 
 
-def vector_env_like(env: Any, num_envs: int = 1) -> WeldVectorEnv:
+def vector_env_like(env: Any, num_envs: int | None = None) -> WeldVectorEnv:
     """A ``autoreset_mode="disabled"`` vector env of the same cell and task options as ``env``.
 
     ``env``: a single env (PettingZoo or Gymnasium adapter; its constructor
     arguments are reused) or a :class:`WeldVectorEnv` (returned as it is when
-    it is already one of ``num_envs`` without autoreset).
+    it is already one of ``num_envs`` without autoreset). ``num_envs`` None
+    means the vector env's own B, or 1 for a single env.
     """
+    if num_envs is None:
+        num_envs = env.num_envs if isinstance(env, WeldVectorEnv) else 1
     if isinstance(env, WeldVectorEnv):
         if env.autoreset_mode is AutoresetMode.DISABLED and env.num_envs == num_envs:
             return env
