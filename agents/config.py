@@ -250,11 +250,19 @@ FAST = dataclasses.replace(
     eval_every_episodes=5,
     eval_episodes=30,
     checkpoint_every_episodes=10,
+    # Lowe et al.'s penalty on the actors' pre-tanh outputs (their 1e-3): without it a fifth of the
+    # learned actions sat beyond tanh(±2), where the actor's gradient vanishes, and the evaluations
+    # flipped between modes; with it the learning-test cell's final checkpoint welded in 10 of 10
+    # seeds (9 of 10 without) and held more often (docs/learner.md, "Why evaluations collapsed").
+    actor_action_l2=1e-3,
 )
 
 # MATD3 (Ackermann et al. 2019): the fast preset plus TD3's other two parts: twin critics per
 # robot with the smaller target value (clipped double-Q) and actors and targets updated every
 # second critic step (the target policy smoothing is already in fast).
+# On paper (seed 0) its best checkpoint welded in 88.4 steps against fast's 104.4 and greedy's 104.7,
+# solved first at 266 s against 276 s, and more of its later evaluations were solved (5 of 12
+# judged, against 1 of 14): the default preset, pending the 10-seed study (docs/results.md).
 MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
@@ -287,7 +295,7 @@ LEGACY_TRAIN_TASK_OPTIONS: dict[str, str] = {
 }
 """TrainConfig fields of run folders from before the training task -> the task option each raised in the training env."""
 
-DEFAULT_PRESET = "fast"
+DEFAULT_PRESET = "matd3"
 
 
 def get_preset(name: str) -> TrainConfig:

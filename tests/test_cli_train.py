@@ -118,18 +118,19 @@ def test_resume_continues_the_episode_count_and_refuses_new_options(tmp_path, sc
 
 
 def test_the_preset_shapes_only_the_training_task_and_an_explicit_flag_wins(tmp_path, scene, capsys):
-    from agents.config import TRAIN_TASK_OVERRIDES
+    from agents.config import DEFAULT_PRESET, TRAIN_TASK_OVERRIDES
 
-    run = tmp_path / "fast"
+    run = tmp_path / "default"
     assert cli(capsys, "train", "--scene", str(scene), "--episodes", "1", "--out", str(run), *TINY)[0] == 0
     config = json.loads((run / "config.json").read_text())
-    assert config["preset"] == "fast" and config["task"]["clearance_margin_m"] == 0.0 and config["task"]["distance_potential_gamma"] == 0.0
-    assert {k: config["train_task"][k] for k in TRAIN_TASK_OVERRIDES["fast"]} == dict(TRAIN_TASK_OVERRIDES["fast"])
+    assert config["preset"] == DEFAULT_PRESET and config["task"]["clearance_margin_m"] == 0.0
+    assert {k: config["train_task"][k] for k in TRAIN_TASK_OVERRIDES[DEFAULT_PRESET]} == dict(TRAIN_TASK_OVERRIDES[DEFAULT_PRESET])
+    assert config["train_task"]["clearance_margin_m"] == 0.03
     run = tmp_path / "explicit"
     flags = ("--task-clearance-margin-m", "0", "--task-start-jitter-m", "0.02")
     assert cli(capsys, "train", "--scene", str(scene), "--episodes", "1", "--out", str(run), *flags, *TINY)[0] == 0
     config = json.loads((run / "config.json").read_text())
-    assert config["train_task"]["clearance_margin_m"] == 0.0 and config["train_task"]["distance_potential_gamma"] == 0.95
+    assert config["train_task"]["clearance_margin_m"] == 0.0  # the user's explicit 0 wins over the preset's 0.03
     assert config["task"]["start_jitter_m"] == config["train_task"]["start_jitter_m"] == 0.02
     # A run folder from before train_task resumes on its task (no training-only options were recorded).
     del config["train_task"]
@@ -151,6 +152,10 @@ def test_algo_matd3_without_a_preset_takes_the_matd3_preset(tmp_path, scene, cap
     config = json.loads((run / "config.json").read_text())
     assert config["preset"] == "paper" and config["train"]["algo"] == "matd3" and config["train"]["policy_delay"] == 1
     assert config["train_task"] == config["task"]  # paper has no training-only task options
+    run = tmp_path / "maddpg"  # and --algo maddpg alone takes fast, MADDPG's preset
+    assert cli(capsys, "train", "--scene", str(scene), "--algo", "maddpg", "--episodes", "1", "--out", str(run), *TINY)[0] == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["preset"] == "fast" and config["train"]["algo"] == "maddpg" and config["train"]["policy_delay"] == 1
 
 
 def test_num_envs_trains_cells_side_by_side_and_refuses_zero_or_negative(tmp_path, scene, capsys):

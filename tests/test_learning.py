@@ -54,6 +54,11 @@ CONFIG = dataclasses.replace(
     # with a 20-episode selection, 75 %; with tau 0.05 as well, 85 %; with 150 episodes too, 100 %.
     grad_clip_norm=0.0,
     tau=0.05,
+    # Lowe et al.'s penalty on the actors' pre-tanh outputs (1e-3): without it 19 % of the learned
+    # actions sat beyond tanh(±2), where the actor's gradient vanishes, and the evaluations swung
+    # (after the first 95 % evaluation, 71 % of the later ones reached 90 %; with it 12 % and 79 %,
+    # and the final checkpoint welded both arcs in >= 95 % of 100 episodes in 10 of 10 seeds).
+    actor_action_l2=1e-3,
     eval_every_episodes=5,
     eval_episodes=20,
     checkpoint_every_episodes=150,
@@ -97,3 +102,5 @@ def test_maddpg_learns_to_weld_both_arcs(tmp_path, write_scene, seed):
     assert untrained <= 0.1, untrained
     assert best["completion_rate"] >= 0.8, (best, elapsed)
     assert best["arcs_welded_mean"] >= 1.8
+    # The run holds: its last checkpoint, not only the one selection picked, welds both arcs.
+    assert final["completion_rate"] >= 0.8, (final, elapsed)

@@ -51,7 +51,7 @@ from weldcell.plotting import scene_stem
 _RESUME_OVERRIDES = ("episodes", "device", "torch_threads")
 
 # The preset that --algo picks when --preset is not given.
-_ALGO_PRESETS = {"matd3": "matd3"}
+_ALGO_PRESETS = {"matd3": "matd3", "maddpg": "fast"}
 
 
 def add_train_arguments(parser: argparse.ArgumentParser, default_out: str = "runs/<scene>_<preset>_seed<seed>_<time>") -> None:
@@ -67,7 +67,7 @@ def add_train_arguments(parser: argparse.ArgumentParser, default_out: str = "run
         "--preset",
         default=None,
         choices=sorted(PRESETS),
-        help=f"hyperparameter preset (default: {DEFAULT_PRESET}, or matd3 with --algo matd3; paper = the paper exactly); "
+        help=f"hyperparameter preset (default: {DEFAULT_PRESET}; with --algo and no --preset: matd3 -> matd3, maddpg -> fast; paper = the paper exactly); "
         "training-only task options, unless that task flag is given (the evaluation env never gets them): "
         + "; ".join(f"{' and '.join(names)}: {options}" for options, names in shaped.items()),
     )
@@ -90,7 +90,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "train",
         help="train MADDPG on a scene (run folder: config, metrics, TensorBoard, checkpoints)",
         description="Train MADDPG (paper Algorithm 1) on a scene. Flags not given take the preset's value; "
-        "--algo matd3 without --preset takes the matd3 preset's values (with --preset, --algo only sets the algorithm). "
+        "--algo matd3 or maddpg without --preset takes the matd3 or fast preset's values (with --preset, --algo only sets the algorithm). "
         "The preset's training-only task options shape the training env unless the task flag is given; evaluation "
         "uses the task flags alone. "
         "--resume continues RUN_DIR from its latest checkpoint with its saved config. Ctrl-C and SIGTERM roll "
@@ -102,7 +102,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def resolve_preset(args: argparse.Namespace) -> str:
-    """``--preset`` as given; without it, the preset of ``--algo`` (matd3) or the default one. Sets ``args.preset``."""
+    """``--preset`` as given; without it, the preset of ``--algo`` (matd3 -> matd3, maddpg -> fast) or the default one. Sets ``args.preset``."""
     from agents.config import DEFAULT_PRESET
 
     if args.preset is None:
