@@ -50,7 +50,8 @@ def scene(write_scene) -> str:
         (["--reward-scale", "-1"], ["--reward-scale", "> 0"]),
         (["--weights", "1,1,-5"], ["--weights", "k3=-5", ">= 0"]),
         (["--weights", "1,nan,1"], ["--weights", "finite"]),
-        (["--train-idle-motion-penalty", "-0.5"], ["--train-idle-motion-penalty", "-0.5"]),
+        (["--task-idle-motion-penalty", "-0.5"], ["--task-idle-motion-penalty", "-0.5", ">= 0"]),
+        (["--algo", "sac"], ["--algo", "maddpg, matd3"]),
     ],
     ids=lambda v: " ".join(v) if isinstance(v, list) and v and v[0].startswith("--") else "",
 )

@@ -283,6 +283,25 @@ def task_options_from_args(args: argparse.Namespace, names: list[str]) -> dict[s
     return options
 
 
+def task_config(options: dict[str, Any]):
+    """``TaskConfig.from_options(**options)`` whose errors name the CLI flag (``--task-idle-motion-penalty``),
+    not the keyword (``idle_motion_penalty=``) that the Python API's messages name."""
+    import re
+
+    from weldcell.config import TaskConfig
+
+    try:
+        return TaskConfig.from_options(**options)
+    except OptionError as exc:
+        text = str(exc)
+        match = re.match(r"(\w+)=", text)
+        if match and match.group(1) in {f.name for f in dataclasses.fields(TaskConfig)}:
+            name = match.group(1)
+            flag = "--weights" if name == "weights" else flag_name(name, TASK_PREFIX)
+            text = f"{flag} {text[match.end():]}"
+        raise OptionError(text) from None
+
+
 def task_flag_names(fields: list[str]) -> list[str]:
     """The flags a user typed for task option ``fields`` (``weights`` is ``--weights``/``--weights-preset``)."""
     return ["--weights/--weights-preset" if f == "weights" else flag_name(f, TASK_PREFIX) for f in fields]

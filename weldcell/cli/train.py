@@ -39,6 +39,7 @@ from weldcell.cli.options import (
     add_task_flags,  # noqa: F401  (also imported from here by render and plot; the home is options)
     check_run_dir,
     given_flags,
+    task_config,
     task_flag_names,
     task_options_from_args,
 )
@@ -124,10 +125,9 @@ def build_train_config(args: argparse.Namespace):
 def build_tasks(args: argparse.Namespace):
     """(training task, evaluation task) from the task flags and the preset's training-only options; an explicit flag wins."""
     from agents.config import train_task_options
-    from weldcell.config import TaskConfig
 
     given = task_options_from_args(args, args._task_fields)
-    return TaskConfig.from_options(**train_task_options(resolve_preset(args), given)), TaskConfig.from_options(**given)
+    return task_config(train_task_options(resolve_preset(args), given)), task_config(given)
 
 
 def default_run_dir(scene: str, preset: str, seed: int) -> Path:
