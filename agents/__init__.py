@@ -1,13 +1,19 @@
-"""agents: the MADDPG learner for weldcell (paper section 3, Algorithm 1).
+"""agents: the MADDPG / MATD3 learner for weldcell (paper section 3, Algorithm 1).
 
-- :mod:`agents.networks`   actor (256-128, tanh) and centralised critic (256-128-64, linear)
-- :mod:`agents.buffer`     preallocated replay buffer with uniform sampling
+- :mod:`agents.networks`   actors (256-128, tanh) and centralised critics (256-128-64, linear), all robots stacked
+- :mod:`agents.buffer`     preallocated replay buffer (applied actions, acting masks), uniform sampling
 - :mod:`agents.noise`      Gaussian exploration noise with linear decay
-- :mod:`agents.maddpg`     the update (lines 10-17), soft target updates, TD targets
-- :mod:`agents.config`     :class:`TrainConfig` and the ``paper`` / ``fast`` presets
+- :mod:`agents.maddpg`     the batched update (lines 10-17) for MADDPG and MATD3, soft target updates, TD targets
+- :mod:`agents.reference`  the same update as a plain per-robot loop, which the tests hold the batched one to
+- :mod:`agents.flops`      an update's FLOPs and the machine's matmul rate: its arithmetic floor
+- :mod:`agents.config`     :class:`TrainConfig`, the ``paper`` / ``fast`` / ``matd3`` presets and their training-only task options
+- :mod:`agents.trainer`    the training loop (rounds of episodes, updates, evaluation, interrupts)
+- :mod:`agents.run_folder` everything on disk of one run: lock, config.json, CSVs, TensorBoard, checkpoints, resume
+- :mod:`agents.memory`     a run too large for the machine is refused before it allocates
 - :mod:`agents.checkpoint` atomic checkpoint files, clear errors
-- :mod:`agents.trainer`    the training loop, run folder, metrics, resume
 - :mod:`agents.policy`     a checkpoint as a weldcell Policy (deterministic)
+- :mod:`agents.study`      judging checkpoints (solved or not, time to solve) for ``scripts/reproduce_paper.py``
+- :mod:`agents.bench`      ``weldcell bench learner``
 
 This package depends on ``weldcell``; ``weldcell`` never imports it.
 """
