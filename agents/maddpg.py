@@ -167,11 +167,13 @@ class MADDPG:
         pre = self.actors.pre_activation(self._own(b.obs))  # (N, S, act_dim)
         actions = torch.where(self._own_slot, torch.tanh(pre).unsqueeze(2), b.actions)  # (N, S, N, act_dim)
         q = self.critics(b.obs.flatten(2), actions.flatten(2))[0]  # the first head, (N, S)
-        # A welding robot's action is ignored by the env: those samples carry no gradient for its actor.
+        # A welding robot's action is ignored by the env: those samples carry no gradient for its actor
+        # (neither through Q nor through the pre-tanh penalty).
         acting = self._own(b.acting)
-        loss = -(q * acting).sum(dim=1) / acting.sum(dim=1).clamp(min=1.0)
+        count = acting.sum(dim=1).clamp(min=1.0)
+        loss = -(q * acting).sum(dim=1) / count
         if self.config.actor_action_l2 > 0.0:
-            loss = loss + self.config.actor_action_l2 * pre.pow(2).mean(dim=(1, 2))
+            loss = loss + self.config.actor_action_l2 * (pre.pow(2).mean(dim=2) * acting).sum(dim=1) / count
         return loss
 
     @torch.no_grad()

@@ -75,9 +75,10 @@ class ReferenceLearner:
         xa = torch.cat([b.obs.flatten(1), torch.cat(actions, dim=1)], dim=1)
         q = self.critics[i][0](xa).squeeze(-1)
         acting = b.acting[:, i]
-        loss = -(q * acting).sum() / acting.sum().clamp(min=1.0)
+        count = acting.sum().clamp(min=1.0)
+        loss = -(q * acting).sum() / count
         if self.config.actor_action_l2 > 0.0:
-            loss = loss + self.config.actor_action_l2 * pre.pow(2).mean()
+            loss = loss + self.config.actor_action_l2 * (pre.pow(2).mean(dim=1) * acting).sum() / count
         return loss
 
     def gradients(self, loss: torch.Tensor, networks: Sequence[nn.Module]) -> list[torch.Tensor]:
