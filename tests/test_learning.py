@@ -13,10 +13,11 @@ seeds 0-9 under ``ATEN_CPU_CAPABILITY=default|avx2`` and ``MKL_CBWR=COMPATIBLE``
 (which emulate other machines' kernels); ``WELDCELL_LEARNING_SEEDS=0-9`` picks
 the seeds here (default: seed 0). Measured over those 40 runs (2026-12-15,
 after the learner issue's changes): the best checkpoint welded both arcs in
-at least 90 % of the 20 evaluation episodes in every run (100 % in 38),
-against the 80 % asked below. The final checkpoint reached 80 % in 37 of 40
-and is not asserted: seed 7 fell to 0 % under the native and AVX2 kernels
-and seed 5 to 75 % under MKL_CBWR=COMPATIBLE (docs/learner.md, "Why
+100 % of the 20 evaluation episodes in every run, against the 80 % asked
+below; the final checkpoint in 80-100 % (80 % once, 90-95 % four times). The
+final is printed, not asserted: one change earlier (the pre-tanh penalty not
+yet masked for welding samples) it fell to 0 % in 2 of the 40 runs, so it is
+not yet a property the learner holds on every CPU (docs/learner.md, "Why
 evaluations collapsed").
 """
 
