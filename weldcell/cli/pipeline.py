@@ -1,6 +1,6 @@
 """``weldcell pipeline``: train, evaluate, render and plot in one go (the README's main job).
 
-1. train MADDPG (``fast`` preset by default) into ``--out``;
+1. train the learner (the default preset, ``matd3``; ``--algo maddpg`` for ``fast``) into ``--out``;
 2. evaluate the best checkpoint and the greedy scripted policy through the
    same code (``--eval-episodes`` each) and write both JSON files;
 3. render an MP4 of one episode of the trained policy (skipped, with a
@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     greedy = run_evaluation(None, "greedy", scene, args.eval_episodes_final, 0, task, "cpu", progress)
     learned_json = learned.write_json(run_dir / f"eval_{checkpoint.stem}_{stem}.json")
     greedy_json = greedy.write_json(run_dir / f"eval_greedy_{stem}.json")
-    print(f"MADDPG ({checkpoint}):\n{format_metrics(learned.metrics)}")
+    print(f"{trainer.config.algo.upper()} ({checkpoint}):\n{format_metrics(learned.metrics)}")
     print(f"greedy:\n{format_metrics(greedy.metrics)}")
 
     print("[3/4] rendering")
@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         video = _render(checkpoint, scene, task, run_dir / "rollout.mp4", trainer.config.device)
 
     print("[4/4] plotting")
-    rewards_png = plot_reward_curves({f"MADDPG {trainer.preset or ''} seed {trainer.config.seed}".strip(): read_returns(run_dir)}, run_dir / "rewards.png")
+    rewards_png = plot_reward_curves({f"{trainer.config.algo.upper()} {trainer.preset or ''} seed {trainer.config.seed}".strip(): read_returns(run_dir)}, run_dir / "rewards.png")
     trajectories = trajectory_figures(checkpoint, None, [scene], run_dir, 0, {}, trainer.config.device)
 
     print("\ndone. Everything is in", run_dir)

@@ -90,7 +90,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "train",
         help="train MADDPG on a scene (run folder: config, metrics, TensorBoard, checkpoints)",
-        description="Train MADDPG (paper Algorithm 1) on a scene. Flags not given take the preset's value; "
+        description="Train MADDPG or MATD3 (paper Algorithm 1) on a scene. Flags not given take the preset's value; "
         "--algo matd3 or maddpg without --preset takes the matd3 or fast preset's values (with --preset, --algo only sets the algorithm). "
         "The preset's training-only task options shape the training env unless the task flag is given; evaluation "
         "uses the task flags alone. "
