@@ -161,6 +161,15 @@ class RunLock:
             self._fd = None
 
 
+def _write_csv(path: Path, fields: Sequence[str], rows: Sequence[Mapping[str, Any]], extrasaction: str = "raise") -> None:
+    """Replace ``path`` atomically with a header of ``fields`` and ``rows`` (``extrasaction`` as in csv.DictWriter)."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(fields), extrasaction=extrasaction)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write(path, lambda fh: fh.write(buf.getvalue().encode()))
+
+
 def _link_or_copy(source: Path, target: Path) -> None:
     """Make ``target`` another name of ``source`` (a hard link; a copy where links are not supported)."""
     tmp = target.with_name(f".{target.name}.link.tmp")
@@ -196,6 +205,7 @@ class RunFolder:
         self.resume = resume
         self.log = log
         self.lock = RunLock(self.path)
+        self._headers_checked: set[str] = set()  # CSVs whose header this session has matched to today's columns
         if self.path.exists() and not self.path.is_dir():
             raise OptionError(f"run folder {self.path} is a file; choose a folder path for --out (it is created)")
         if resume and not self.path.is_dir():
@@ -273,18 +283,14 @@ class RunFolder:
     def _append_csv(self, name: str, fields: Sequence[str], row: dict[str, Any]) -> None:
         path = self.path / name
         new = not path.exists()
-        if not new:
+        if not new and name not in self._headers_checked:
             with path.open(newline="") as f:
                 header = next(csv.reader(f), None)
             if header is not None and header != list(fields):
                 # A run folder from a version with other columns: rewrite it once with today's, blanks where unknown.
                 with path.open(newline="") as f:
-                    old_rows = list(csv.DictReader(f))
-                buf = io.StringIO()
-                writer = csv.DictWriter(buf, fieldnames=list(fields), extrasaction="ignore")
-                writer.writeheader()
-                writer.writerows(old_rows)
-                atomic_write(path, lambda fh: fh.write(buf.getvalue().encode()))
+                    _write_csv(path, fields, list(csv.DictReader(f)), extrasaction="ignore")
+        self._headers_checked.add(name)
         with path.open("a", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(fields))
             if new:
@@ -307,15 +313,7 @@ class RunFolder:
         kept = [r for r in rows if None not in r.values() and int(r["episode"]) <= last_episode]
         if len(kept) == len(rows) and complete == text:
             return
-
-        def write(fh):
-            buf = io.StringIO()
-            writer = csv.DictWriter(buf, fieldnames=list(fields))
-            writer.writeheader()
-            writer.writerows(kept)
-            fh.write(buf.getvalue().encode())
-
-        atomic_write(path, write)
+        _write_csv(path, fields, kept)
 
     # --- checkpoints ------------------------------------------------------------
 

@@ -293,3 +293,20 @@ def test_the_trainer_refuses_a_huge_run_before_allocating(tmp_path, scene, monke
     with pytest.raises(OptionError, match="more than half of the 0.00 GB"):
         Trainer(TINY, scene, TASK, tmp_path / "run", log=quiet)
     assert not (tmp_path / "run").exists()  # refused before the folder was made
+
+
+def test_an_eval_csv_with_older_columns_is_rewritten_once_with_todays(tmp_path):
+    from agents.run_folder import EVAL_FIELDS, RunFolder
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "eval.csv").write_text("episode,episodes,completion_rate,best\n5,30,0.5,1\n")
+    folder = RunFolder(run, resume=True, log=lambda _: None)
+    row = {k: "" for k in EVAL_FIELDS} | {"episode": 10, "episodes": 30, "completion_rate": 1.0, "best": 1, "wall_s": 12.5}
+    folder.append_eval(row)
+    folder.append_eval({**row, "episode": 15})
+    with (run / "eval.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0].keys()) == list(EVAL_FIELDS)
+    assert [r["episode"] for r in rows] == ["5", "10", "15"]
+    assert rows[0]["completion_rate"] == "0.5" and rows[0]["wall_s"] == "" and rows[1]["wall_s"] == "12.5"
