@@ -103,6 +103,8 @@ class Critics(nn.Module):
         elif joint_obs.shape[0] == 1:  # the observations shared, the actions per critic (the actor loss)
             h = shared_input_linear(joint_obs[0], first.weight[:, :d], first.bias)
             h = torch.baddbmm(h, joint_act.repeat(heads, 1, 1), first.weight[:, d:])
-        else:
-            h = torch.baddbmm(first.bias, torch.cat([joint_obs, joint_act], dim=-1).repeat(heads, 1, 1), first.weight)
+        else:  # a row per critic (a minibatch per robot)
+            m = max(joint_obs.shape[0], joint_act.shape[0])
+            xa = torch.cat([joint_obs.expand(m, -1, -1), joint_act.expand(m, -1, -1)], dim=-1)
+            h = torch.baddbmm(first.bias, xa.repeat(heads, 1, 1), first.weight)
         return self.net[1:](h).view(heads, self.n_agents, -1)
