@@ -151,8 +151,7 @@ def evaluate_policy(policy: Any, env: Any, episodes: int = JUDGE_EPISODES) -> di
     """Metrics of ``policy`` on start seeds JUDGE_SEED.. in the cells of ``env`` (all of them side by side)."""
     from weldcell.evaluation import evaluate
 
-    # num_envs must be the env's own: evaluate() builds a fresh env of another size otherwise.
-    return evaluate(env, policy, episodes, seed=JUDGE_SEED, num_envs=env.num_envs).metrics
+    return evaluate(env, policy, episodes, seed=JUDGE_SEED).metrics  # in the env's own cells
 
 
 def reference_metrics(policy_name: str, scene: str | os.PathLike, weights: Any, episodes: int = JUDGE_EPISODES, *,
