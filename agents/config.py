@@ -90,6 +90,10 @@ class TrainConfig:
     """The target-action noise is clipped to ±this before it is added (then the action to [-1, 1])."""
     policy_delay: int = 1
     """Update the actors and the targets once every this many critic updates (TD3 uses 2)."""
+    lr_decay_start: int = 0
+    """Episode from which both learning rates fall linearly, to 0 at the run's last episode; 0 keeps them constant."""
+    policy_average_tau: float = 0.0
+    """0: evaluate and ship the online actors; > 0: a Polyak average of their weights, θ̄ ← τ̄θ + (1-τ̄)θ̄ after every actor step, is the policy."""
 
     # --- exploration ---
     noise_std_start: float = 1.0
@@ -172,6 +176,8 @@ class TrainConfig:
             "actor_action_l2": (self.actor_action_l2 >= 0.0, "a number >= 0"),
             "target_noise_std": (self.target_noise_std >= 0.0, "a number >= 0"),
             "target_noise_clip": (self.target_noise_clip >= 0.0, "a number >= 0"),
+            "lr_decay_start": (self.lr_decay_start >= 0, "a whole number >= 0 (0 keeps the learning rates constant)"),
+            "policy_average_tau": (0.0 <= self.policy_average_tau <= 1.0, "a number in [0, 1] (0 ships the online actors)"),
             # Adam with a learning rate above 1 diverges on any of our networks.
             "actor_lr": (0.0 < self.actor_lr <= MAX_LEARNING_RATE, f"a learning rate in (0, {MAX_LEARNING_RATE:g}]"),
             "critic_lr": (0.0 < self.critic_lr <= MAX_LEARNING_RATE, f"a learning rate in (0, {MAX_LEARNING_RATE:g}]"),

@@ -110,6 +110,9 @@ class MADDPG:
         self.critics = Critics(n, n * obs_dim, n * act_dim, config.critic_hidden, heads).to(self.device)
         self.target_actors = copy.deepcopy(self.actors).requires_grad_(False)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
+        # The policy that is evaluated, checkpointed as best.pt and shipped: the online actors, or a
+        # slow Polyak average of them (policy_average_tau), which smooths the step-to-step swings.
+        self.average_actors = copy.deepcopy(self.actors).requires_grad_(False) if config.policy_average_tau > 0.0 else None
         # Fused Adam: one kernel per step over all parameters instead of a few per tensor.
         self.actor_optim = torch.optim.Adam(self.actors.parameters(), lr=config.actor_lr, fused=True)
         self.critic_optim = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr, fused=True)
@@ -118,6 +121,20 @@ class MADDPG:
         self._own_slot = torch.eye(n, dtype=torch.bool, device=self.device).view(n, 1, n, 1)
         self.updates = 0
         """Number of completed calls of :meth:`update`."""
+        self.lr_factor = 1.0
+        """The learning rates' current fraction of the config's (:meth:`set_lr_factor`)."""
+
+    @property
+    def policy_actors(self) -> Actors:
+        """The actors a policy acts with: the Polyak average when ``policy_average_tau`` > 0, else the online ones."""
+        return self.actors if self.average_actors is None else self.average_actors
+
+    def set_lr_factor(self, factor: float) -> None:
+        """Scale both Adam learning rates to ``factor`` times the config's (the trainer's lr_decay_start schedule)."""
+        self.lr_factor = float(factor)
+        for optim, lr in ((self.actor_optim, self.config.actor_lr), (self.critic_optim, self.config.critic_lr)):
+            for group in optim.param_groups:
+                group["lr"] = lr * self.lr_factor
 
     # --- acting (Algorithm 1, line 5, without the noise) ---
     @torch.no_grad()
@@ -143,6 +160,8 @@ class MADDPG:
             self._step(self.actor_optim, self.actors, actor_loss)
             soft_update(self.target_actors, self.actors, self.config.tau)  # line 17
             soft_update(self.target_critics, self.critics, self.config.tau)
+            if self.average_actors is not None:
+                soft_update(self.average_actors, self.actors, self.config.policy_average_tau)
             losses["actor_loss"] = actor_loss.mean().item()
         return losses
 
@@ -223,8 +242,8 @@ class MADDPG:
 
     # --- persistence ---
     def state_dict(self) -> dict:
-        """Every network, target and optimiser state (for checkpoints)."""
-        return {
+        """Every network, target and optimiser state (for checkpoints); ``average_actors`` only when kept."""
+        state = {
             "actors": self.actors.state_dict(),
             "critics": self.critics.state_dict(),
             "target_actors": self.target_actors.state_dict(),
@@ -233,6 +252,9 @@ class MADDPG:
             "critic_optim": self.critic_optim.state_dict(),
             "updates": self.updates,
         }
+        if self.average_actors is not None:
+            state["average_actors"] = self.average_actors.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         """Inverse of :meth:`state_dict`."""
@@ -242,4 +264,7 @@ class MADDPG:
         self.target_critics.load_state_dict(state["target_critics"])
         self.actor_optim.load_state_dict(state["actor_optim"])
         self.critic_optim.load_state_dict(state["critic_optim"])
+        if self.average_actors is not None:
+            # A run that turns the average on at resume starts it from the online actors.
+            self.average_actors.load_state_dict(state.get("average_actors", state["actors"]))
         self.updates = int(state["updates"])

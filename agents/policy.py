@@ -81,7 +81,9 @@ def policy_from_payload(payload: dict[str, Any], device: torch.device | str = "c
     obs_dim, act_dim = int(payload["obs_dim"]), int(payload["act_dim"])
     actors = Actors(len(payload["agents"]), obs_dim, act_dim, config.actor_hidden)
     try:
-        actors.load_state_dict(payload["learner"]["actors"])
+        learner = payload["learner"]
+        # The Polyak-averaged actors are the policy when the run kept them (policy_average_tau).
+        actors.load_state_dict(learner["average_actors"] if "average_actors" in learner else learner["actors"])
     except (RuntimeError, KeyError) as exc:
         raise CheckpointError(f"{source}: actor weights do not fit the stored config ({type(exc).__name__}); the file is inconsistent") from None
     actors.to(device).eval()

@@ -447,6 +447,7 @@ def _judge_run(spec: StudyRun) -> dict[str, Any]:
     judged = {
         "part": spec.part, "name": spec.name, "run": str(spec.run_dir), "scene": spec.scene, "weights": spec.weights,
         "seed": spec.seed, "preset": spec.preset, "task": dict(spec.task), "config_episodes": spec.train_config().episodes,
+        "train_overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in spec.train_overrides.items()},
         "episodes": int(progress["episode"]), "env_steps": int(progress["env_steps"]),
         "train_wall_s": float(progress["wall_s"]), "updates_per_s": trained["updates_per_s"],
         "best_episode": int(load_checkpoint(ckpts / "best.pt")["progress"]["episode"]),

@@ -127,6 +127,14 @@ class _Explorer:
         """Nothing to check: the learner was built for this cell."""
 
 
+def lr_factor(decay_start: int, episode: int, total: int) -> float:
+    """The learning rates' fraction in episode ``episode`` (0-based) of ``total``: 1 before ``decay_start``
+    (0: always 1), then falling linearly to 1/(total - decay_start) in the last episode."""
+    if decay_start <= 0 or episode < decay_start or total <= decay_start:
+        return 1.0
+    return (total - episode) / (total - decay_start)
+
+
 def _episode_seed(seed: int, episode: int) -> int:
     # Independent of the number of episodes before a resume: episode k always gets the same jitter.
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
@@ -253,6 +261,7 @@ class Trainer:
                 self._evaluate_and_report(writer, bar)
             while self.episode < total:
                 t_round, round_start = time.perf_counter(), self.episode
+                self.learner.set_lr_factor(lr_factor(cfg.lr_decay_start, self.episode, total))
                 # 1-3: a round of episodes with exploration noise, stored, updating as transitions come in.
                 rows = self._collect_round(min(self.num_envs, total - self.episode))
                 # 4: commit. From here to the next round a signal only sets _stop_signal: the round is committed whole.
@@ -439,7 +448,7 @@ class Trainer:
         Every evaluation runs in full (no early stop), so eval.csv and TensorBoard
         hold the policy's real score at every checkpoint, good or bad.
         """
-        policy = MADDPGPolicy(self.learner.actors, self.agents, self.obs_dim, self.device, "training")
+        policy = MADDPGPolicy(self.learner.policy_actors, self.agents, self.obs_dim, self.device, "training")
         # An interrupt may cut the rollouts short: the evaluation is then redone on resume (pending_eval).
         self.pending_eval = True
         with self._interruptible():
@@ -524,7 +533,7 @@ class Trainer:
     def _policy_payload(self) -> dict[str, Any]:
         """A checkpoint with the actors only (what ``load_policy`` reads), for ``keep_policies``."""
         payload = self._payload()
-        payload["learner"] = {"actors": self.learner.actors.state_dict()}
+        payload["learner"] = {"actors": self.learner.policy_actors.state_dict()}
         payload["progress"] = {"episode": self.episode, "env_steps": self.env_steps, "wall_s": self.run_wall_s()}
         return payload
 

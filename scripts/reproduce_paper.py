@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import dataclasses
 import json
 import multiprocessing
 import os
@@ -65,7 +66,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from agents.config import DEFAULT_PRESET, PRESETS, get_preset  # noqa: E402
+from agents.config import DEFAULT_PRESET, PRESETS, TrainConfig, get_preset  # noqa: E402
 from agents.study import (  # noqa: E402
     JUDGE_EPISODES, JUDGE_START_JITTER_M, RunInterrupted, StudyRun, describe_failures, judge_env, read_eval_rows,
     read_judged, reference_metrics, run_study_run,
@@ -265,11 +266,30 @@ def warn_reused(spec: StudyRun, judged: dict | None) -> None:
               f"this command asks for {spec.preset}, {wanted}: it is reused (delete {spec.run_dir} or pick another --out to retrain)")
 
 
+def parse_overrides(items: list[str], preset: str) -> dict[str, Any]:
+    """``--set FIELD=VALUE`` items -> TrainConfig fields (JSON values; ``a,b`` for a tuple), checked against the preset."""
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    overrides: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in fields:
+            raise ValueError(f"--set {item!r}: give FIELD=VALUE with FIELD one of TrainConfig's fields ({', '.join(sorted(fields))})")
+        if isinstance(fields[name].default, tuple):
+            overrides[name] = tuple(int(v) for v in text.split(","))
+        else:
+            try:
+                overrides[name] = json.loads(text)
+            except json.JSONDecodeError:
+                overrides[name] = text
+    dataclasses.replace(get_preset(preset), **overrides)  # out-of-range values: TrainConfig's own message
+    return overrides
+
+
 def base_spec(args, refs: References, part: str, name: str, scene: str, weights: str, seed: int, episodes: int | None) -> StudyRun:
     return StudyRun(
         part=part, name=name, run_dir=args.out / part / f"{name}_seed{seed}", scene=scene, weights=weights, seed=seed,
         preset=args.preset, greedy_makespan=refs.get(scene, weights)["greedy"]["makespan_steps_mean"],
-        episodes=episodes, train=not args.skip_train,
+        episodes=episodes, train=not args.skip_train, train_overrides=args.set,
     )
 
 
@@ -646,6 +666,9 @@ def main() -> int:
     parser.add_argument("--episodes", type=int, default=None, help="episodes per run, for every part (default: the preset's; for smoke tests)")
     parser.add_argument("--jobs", type=int, default=1, help="runs trained at once, in subprocesses (default: 1)")
     parser.add_argument("--skip-train", action="store_true", help="never train: judge finished trainings and tabulate")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="replace a TrainConfig field of the preset in every run, e.g. --set lr_decay_start=200 (repeatable; "
+                             "use another --out per variant)")
     args = parser.parse_args()
     if args.jobs < 1:
         parser.error(f"--jobs {args.jobs}: give a whole number >= 1")
@@ -658,6 +681,10 @@ def main() -> int:
         args.weight_seeds = parse_seeds(args.weight_seeds, "--weight-seeds")
         args.layout_seeds = parse_seeds(args.layout_seeds, "--layout-seeds")
     except ValueError as exc:
+        parser.error(str(exc))
+    try:
+        args.set = parse_overrides(args.set, args.preset)
+    except (ValueError, WeldcellError) as exc:
         parser.error(str(exc))
     args.out, args.docs = args.out.resolve(), args.docs.resolve()
 

@@ -281,3 +281,54 @@ def test_correlated_noise_keeps_the_std_and_has_the_lag_one_correlation():
     assert abs(np.corrcoef(w[:-1, 0], w[1:, 0])[0, 1]) < 0.03
     noise.reset()
     assert noise.state is None  # line 2: a fresh process each episode
+
+
+def test_policy_average_follows_the_actors_at_its_own_rate():
+    learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, policy_average_tau=0.25))
+    assert learner.policy_actors is learner.average_actors
+    before = [p.clone() for p in learner.average_actors.parameters()]
+    learner.update(_batch(seed=1))
+    # θ̄ ← 0.25 θ + 0.75 θ̄ with θ the actors just stepped (not the targets' τ = 0.01).
+    for avg, old, new in zip(learner.average_actors.parameters(), before, learner.actors.parameters()):
+        torch.testing.assert_close(avg, 0.25 * new + 0.75 * old)
+    assert not _same(learner.average_actors, _params(learner.actors))
+    # Without it the online actors are the policy, and nothing else is kept.
+    plain = MADDPG(2, 3, 2, SMALL)
+    assert plain.policy_actors is plain.actors and "average_actors" not in plain.state_dict()
+
+
+def test_policy_average_round_trips_and_starts_from_the_actors_of_an_older_state():
+    config = dataclasses.replace(SMALL, policy_average_tau=0.5)
+    learner = MADDPG(2, 3, 2, config)
+    learner.update(_batch(seed=1))
+    copy = MADDPG(2, 3, 2, config)
+    copy.load_state_dict(learner.state_dict())
+    assert _same(copy.average_actors, _params(learner.average_actors))
+    old = {k: v for k, v in MADDPG(2, 3, 2, SMALL).state_dict().items()}  # a run from before the option
+    copy.load_state_dict(old)
+    assert _same(copy.average_actors, _params(copy.actors))
+
+
+def test_learning_rate_factor_scales_both_optimisers():
+    learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, actor_lr=1e-3, critic_lr=2e-3))
+    learner.set_lr_factor(0.25)
+    assert [g["lr"] for g in learner.actor_optim.param_groups] == [2.5e-4]
+    assert [g["lr"] for g in learner.critic_optim.param_groups] == [5e-4]
+    # A zero rate leaves every weight where it is.
+    learner.set_lr_factor(0.0)
+    actors, critics = _params(learner.actors), _params(learner.critics)
+    learner.update(_batch(seed=3))
+    assert _same(learner.actors, actors) and _same(learner.critics, critics)
+
+
+def test_lr_decay_schedule_by_hand():
+    from agents.trainer import lr_factor
+
+    # Off (0), before the start, and a run no longer than the start: full rate.
+    assert lr_factor(0, 350, 400) == 1.0 and lr_factor(200, 199, 400) == 1.0 and lr_factor(400, 399, 400) == 1.0
+    # From episode 200 of 400: (400 - e) / 200, so 1 at 200, 0.5 at 300, 1/200 in the last episode.
+    assert lr_factor(200, 200, 400) == 1.0 and lr_factor(200, 300, 400) == 0.5 and lr_factor(200, 399, 400) == 1 / 200
+    with pytest.raises(OptionError, match="--lr-decay-start"):
+        TrainConfig(lr_decay_start=-1)
+    with pytest.raises(OptionError, match="--policy-average-tau"):
+        TrainConfig(policy_average_tau=1.5)

@@ -207,3 +207,18 @@ def test_every_evaluation_is_logged_in_full_and_kept_with_the_run_clock(tmp_path
     for episode in evaluated:
         path = tmp_path / "run" / "checkpoints" / "policies" / f"episode_{episode:06d}.pt"
         assert load_policy(path, device="cpu").agent_names == ["robot_a", "robot_b"]
+
+
+def test_the_averaged_actors_are_the_policy_and_the_learning_rate_decays(tmp_path, scene):
+    from agents import load_policy
+
+    config = dataclasses.replace(TINY, episodes=4, policy_average_tau=0.1, lr_decay_start=2, keep_policies=True)
+    trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
+    trainer.train(progress=False)
+    assert trainer.learner.lr_factor == 0.5  # the last episode (index 3) of a decay over episodes 2..3: (4 - 3) / (4 - 2)
+    average = trainer.learner.average_actors.state_dict()
+    for path in (tmp_path / "run" / "checkpoints" / "latest.pt", tmp_path / "run" / "checkpoints" / "policies" / "episode_000004.pt"):
+        shipped = load_policy(path, device="cpu").actors.state_dict()
+        assert all((shipped[k] == average[k]).all() for k in average)
+    online = trainer.learner.actors.state_dict()
+    assert any((online[k] != average[k]).any() for k in online)
