@@ -265,11 +265,16 @@ FAST = dataclasses.replace(
 
 # MATD3 (Ackermann et al. 2019): the fast preset plus TD3's other two parts: twin critics per
 # robot with the smaller target value (clipped double-Q) and actors and targets updated every
-# second critic step (the target policy smoothing is already in fast).
-# On paper (seed 0) its best checkpoint welded in 88.4 steps against fast's 104.4 and greedy's 104.7,
-# solved first at 266 s against 276 s, and more of its later evaluations were solved (5 of 12
-# judged, against 1 of 14): the default preset, pending the 10-seed study (docs/results.md).
-MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2)
+# second critic step (the target policy smoothing is already in fast). On paper (seed 0) its best
+# checkpoint welded in 88.4 steps against fast's 104.4 and greedy's 104.7, and more of its later
+# evaluations were solved (5 of 12 judged, against 1 of 14).
+# The policy it ships is a slow Polyak average of the actors (τ̄ = 0.002 per actor step: about ten
+# episodes), and both learning rates fall linearly to 0 from episode 200. In the 10-seed study of
+# plain matd3 (300 episodes) the final online actors were solved in 0 of 10 seeds, and the training
+# evaluations fell to 0-20 % after the first solved one; with the average and the decay (400
+# episodes, seeds 0-2) seed 0's 23 policies judged after its first solved one were all solved, and
+# the final checkpoints of seeds 0 and 2 were solved (docs/learner.md, "The averaged policy").
+MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.002, lr_decay_start=200)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
 """Named presets selectable with ``weldcell train --preset``."""

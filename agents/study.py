@@ -343,6 +343,8 @@ class StudyRun:
     """Task options beside the weights and the 0.05 m jitter, for training and judging (tests: short episodes)."""
     train_overrides: Mapping[str, Any] = field(default_factory=dict)
     """TrainConfig fields replaced after the preset's (tests: small networks)."""
+    train_task: Mapping[str, Any] = field(default_factory=dict)
+    """Training-only task options over the preset's (agents.config.TRAIN_TASK_OVERRIDES); judging never sees them."""
     log_file: bool = False
     """Write the run's output to RUN/study.log instead of the terminal (runs side by side)."""
     threads: int | None = None
@@ -418,7 +420,7 @@ def _train(spec: StudyRun) -> None:
     config = spec.train_config()
     task = _task_options(spec)
     # Evaluation on the task as given; training adds the preset's training-only task options.
-    train_task, eval_task = TaskConfig(**train_task_options(spec.preset, task)), TaskConfig(**task)
+    train_task, eval_task = TaskConfig(**{**train_task_options(spec.preset, task), **spec.train_task}), TaskConfig(**task)
     resume = (spec.run_dir / "checkpoints" / "latest.pt").exists()
     print(f"== {'resuming' if resume else 'training'} {spec.label} on {spec.scene}: preset {spec.preset}, "
           f"weights {spec.weights}, seed {spec.seed}, {config.episodes} episodes", flush=True)
@@ -448,6 +450,7 @@ def _judge_run(spec: StudyRun) -> dict[str, Any]:
         "part": spec.part, "name": spec.name, "run": str(spec.run_dir), "scene": spec.scene, "weights": spec.weights,
         "seed": spec.seed, "preset": spec.preset, "task": dict(spec.task), "config_episodes": spec.train_config().episodes,
         "train_overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in spec.train_overrides.items()},
+        "train_task": dict(spec.train_task),
         "episodes": int(progress["episode"]), "env_steps": int(progress["env_steps"]),
         "train_wall_s": float(progress["wall_s"]), "updates_per_s": trained["updates_per_s"],
         "best_episode": int(load_checkpoint(ckpts / "best.pt")["progress"]["episode"]),

@@ -285,11 +285,31 @@ def parse_overrides(items: list[str], preset: str) -> dict[str, Any]:
     return overrides
 
 
+def parse_task_options(items: list[str]) -> dict[str, Any]:
+    """``--train-task OPTION=VALUE`` items -> TaskConfig options (JSON values), checked by TaskConfig."""
+    from weldcell.config import TaskConfig
+
+    options: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep:
+            raise ValueError(f"--train-task {item!r}: give OPTION=VALUE, e.g. collision_penalty_scale=4")
+        try:
+            options[name] = json.loads(text)
+        except json.JSONDecodeError:
+            options[name] = text
+    try:
+        TaskConfig.from_options(**options)
+    except TypeError as exc:  # an unknown option: TaskConfig names the known ones
+        raise ValueError(f"--train-task: {exc}") from None
+    return options
+
+
 def base_spec(args, refs: References, part: str, name: str, scene: str, weights: str, seed: int, episodes: int | None) -> StudyRun:
     return StudyRun(
         part=part, name=name, run_dir=args.out / part / f"{name}_seed{seed}", scene=scene, weights=weights, seed=seed,
         preset=args.preset, greedy_makespan=refs.get(scene, weights)["greedy"]["makespan_steps_mean"],
-        episodes=episodes, train=not args.skip_train, train_overrides=args.set,
+        episodes=episodes, train=not args.skip_train, train_overrides=args.set, train_task=args.train_task,
     )
 
 
@@ -669,6 +689,9 @@ def main() -> int:
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="replace a TrainConfig field of the preset in every run, e.g. --set lr_decay_start=200 (repeatable; "
                              "use another --out per variant)")
+    parser.add_argument("--train-task", action="append", default=[], metavar="OPTION=VALUE",
+                        help="a training-only task option over the preset's, e.g. --train-task collision_penalty_scale=4 "
+                             "(repeatable; judging uses the task as the study gives it)")
     args = parser.parse_args()
     if args.jobs < 1:
         parser.error(f"--jobs {args.jobs}: give a whole number >= 1")
@@ -684,6 +707,7 @@ def main() -> int:
         parser.error(str(exc))
     try:
         args.set = parse_overrides(args.set, args.preset)
+        args.train_task = parse_task_options(args.train_task)
     except (ValueError, WeldcellError) as exc:
         parser.error(str(exc))
     args.out, args.docs = args.out.resolve(), args.docs.resolve()

@@ -183,6 +183,23 @@ def test_clearance_margin_penalises_near_contact_but_reports_exact_contact():
         weldcell.load("paper", clearance_margin_m=-0.1)
 
 
+def test_collision_penalty_scale_multiplies_r_c_and_leaves_the_contact_flags():
+    # Robot 0 inside obstacle_0 ((-0.5, 0.22), contact at <= 0.09 m) and robots 1, 2 0.015 m apart (contact at 0.02).
+    positions = np.array([[-0.5, 0.26], [0.3, 0.5], [0.315, 0.5]])
+    for scale, expected in ((1.0, [-1.0, -1.0, -1.0]), (4.0, [-4.0, -4.0, -4.0]), (0.0, [0.0, 0.0, 0.0])):
+        env = weldcell.load("paper", collision_penalty_scale=scale)
+        env.reset()
+        env.physics.set_robot_positions(positions)
+        env.task.after_step(env.physics)
+        np.testing.assert_array_equal(env.task.reward_terms["collision"], expected)
+        # eq. (2): k3 = 1 times the scaled r_c, beside the unscaled r_w and r_d.
+        terms = env.task.reward_terms
+        np.testing.assert_allclose(env.task.rewards, terms["weld"] + terms["distance"] + terms["collision"])
+        assert env.task.obstacle_hit[0] and env.task.robot_hit[1:].all()  # the reported flags do not change
+    with pytest.raises(OptionError, match="collision_penalty_scale"):
+        weldcell.load("paper", collision_penalty_scale=-1.0)
+
+
 def test_idle_motion_penalty_replaces_r_d_of_an_idle_robot():
     env = weldcell.load("paper", idle_motion_penalty=2.0)
     env.reset()

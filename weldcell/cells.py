@@ -425,6 +425,8 @@ class WeldCells:
             near_obstacle = self.obstacle_hit | rewards.any_contact(prox.d_obstacle, self._obstacle_contact, margin)
             near_robot = self.robot_hit | rewards.any_contact(prox.d_neighbour, self._robot_contact, margin)
         r_c = rewards.collision_reward(near_obstacle, near_robot, cfg.robot_collision_penalty)
+        if cfg.collision_penalty_scale != 1.0:
+            r_c = cfg.collision_penalty_scale * r_c
         self.reward_terms = {"weld": r_w, "distance": r_d, "collision": r_c}
         self.rewards = rewards.total_reward(cfg.weights, r_w, r_d, r_c)
         self._mark("rewards")
