@@ -273,7 +273,8 @@ FAST = dataclasses.replace(
 # plain matd3 (300 episodes) the final online actors were solved in 0 of 10 seeds, and the training
 # evaluations fell to 0-20 % after the first solved one; with the average and the decay (400
 # episodes, seeds 0-2) seed 0's 23 policies judged after its first solved one were all solved, and
-# the final checkpoints of seeds 0 and 2 were solved (docs/learner.md, "The averaged policy").
+# the final checkpoints of seeds 0 and 2 were solved; over 10 seeds the final was solved in 4
+# (docs/results.md; docs/learner.md, "The averaged policy").
 MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.002, lr_decay_start=200)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
