@@ -214,9 +214,11 @@ def test_pipeline_trains_evaluates_renders_and_plots(tmp_path, scene, capsys):
     assert code == 0
     config = json.loads((out / "config.json").read_text())
     assert config["task"]["start_jitter_m"] == 0.05  # the pipeline's default jitter
-    for name in ("metrics.csv", "eval_best_scene.json", "eval_greedy_scene.json", "rewards.png", "trajectories_scene.png"):
+    # The final checkpoint is evaluated beside the best one.
+    for name in ("metrics.csv", "eval_best_scene.json", "eval_latest_scene.json", "eval_greedy_scene.json", "rewards.png", "trajectories_scene.png"):
         assert (out / name).is_file(), name
-    greedy = json.loads((out / "eval_greedy_scene.json").read_text())
-    assert greedy["metrics"]["episodes"] == 2
+    for name in ("eval_greedy_scene.json", "eval_latest_scene.json"):
+        assert json.loads((out / name).read_text())["metrics"]["episodes"] == 2
+    assert "(" + str(out / "checkpoints" / "latest.pt") + "):" in stdout
     assert "Everything is in" in stdout
     assert (out / "rollout.mp4").is_file() or "video skipped" in stdout

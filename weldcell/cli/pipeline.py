@@ -1,8 +1,9 @@
 """``weldcell pipeline``: train, evaluate, render and plot in one go (the README's main job).
 
 1. train the learner (the default preset, ``matd3``; ``--algo maddpg`` for ``fast``) into ``--out``;
-2. evaluate the best checkpoint and the greedy scripted policy through the
-   same code (``--eval-episodes`` each) and write both JSON files;
+2. evaluate the best checkpoint, the final one (``latest.pt``) and the greedy
+   scripted policy through the same code (``--eval-episodes`` each) and write
+   the JSON files (``eval_best_*``, ``eval_latest_*``, ``eval_greedy_*``);
 3. render an MP4 of one episode of the trained policy (skipped, with a
    message, when rendering is not available);
 4. plot the reward curve and the trajectories;
@@ -64,13 +65,19 @@ def run(args: argparse.Namespace) -> int:
     scene = trainer.scene
     task = dict(json.loads((run_dir / "config.json").read_text())["task"])
 
-    print(f"[2/4] evaluating {checkpoint.name} and the greedy policy, {args.eval_episodes_final} episodes each")
+    # The final checkpoint beside the best: a best picked among many evaluations can flatter a learner
+    # whose last policy does not hold.
+    final = result.latest_checkpoint if checkpoint != result.latest_checkpoint else None
+    names = f"{checkpoint.name}{', ' + final.name if final else ''}"
+    print(f"[2/4] evaluating {names} and the greedy policy, {args.eval_episodes_final} episodes each")
     stem = scene_stem(scene)
-    learned = run_evaluation(checkpoint, None, scene, args.eval_episodes_final, 0, {}, trainer.config.device, progress)
+    written = []
+    for ckpt in (checkpoint, final) if final else (checkpoint,):
+        learned = run_evaluation(ckpt, None, scene, args.eval_episodes_final, 0, {}, trainer.config.device, progress)
+        written.append(learned.write_json(run_dir / f"eval_{ckpt.stem}_{stem}.json"))
+        print(f"{trainer.config.algo.upper()} ({ckpt}):\n{format_metrics(learned.metrics)}")
     greedy = run_evaluation(None, "greedy", scene, args.eval_episodes_final, 0, task, "cpu", progress)
-    learned_json = learned.write_json(run_dir / f"eval_{checkpoint.stem}_{stem}.json")
-    greedy_json = greedy.write_json(run_dir / f"eval_greedy_{stem}.json")
-    print(f"{trainer.config.algo.upper()} ({checkpoint}):\n{format_metrics(learned.metrics)}")
+    written.append(greedy.write_json(run_dir / f"eval_greedy_{stem}.json"))
     print(f"greedy:\n{format_metrics(greedy.metrics)}")
 
     print("[3/4] rendering")
@@ -88,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"  config            {run_dir / 'config.json'}")
     print(f"  metrics           {run_dir / 'metrics.csv'}, {run_dir / 'eval.csv'}, TensorBoard {run_dir / 'tb'}")
     print(f"  checkpoints       {result.latest_checkpoint}, best: {result.best_checkpoint}")
-    print(f"  evaluation        {learned_json}, {greedy_json}")
+    print(f"  evaluation        {', '.join(str(p) for p in written)}")
     print(f"  video             {video if video else '(none)'}")
     print(f"  figures           {rewards_png}, {', '.join(str(p) for p in trajectories)}")
     return 0
