@@ -266,21 +266,33 @@ def warn_reused(spec: StudyRun, judged: dict | None) -> None:
               f"this command asks for {spec.preset}, {wanted}: it is reused (delete {spec.run_dir} or pick another --out to retrain)")
 
 
+def _assignments(items: list[str], flag: str, example: str) -> dict[str, str]:
+    """``NAME=VALUE`` items of a repeatable flag -> {NAME: VALUE text}."""
+    texts: dict[str, str] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name:
+            raise ValueError(f"{flag} {item!r}: give NAME=VALUE, e.g. {example}")
+        texts[name] = text
+    return texts
+
+
+def _json_or_text(text: str) -> Any:
+    """A value as JSON (numbers, true/false) where it parses, else the text itself (a name)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
 def parse_overrides(items: list[str], preset: str) -> dict[str, Any]:
     """``--set FIELD=VALUE`` items -> TrainConfig fields (JSON values; ``a,b`` for a tuple), checked against the preset."""
     fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
     overrides: dict[str, Any] = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        if not sep or name not in fields:
-            raise ValueError(f"--set {item!r}: give FIELD=VALUE with FIELD one of TrainConfig's fields ({', '.join(sorted(fields))})")
-        if isinstance(fields[name].default, tuple):
-            overrides[name] = tuple(int(v) for v in text.split(","))
-        else:
-            try:
-                overrides[name] = json.loads(text)
-            except json.JSONDecodeError:
-                overrides[name] = text
+    for name, text in _assignments(items, "--set", "lr_decay_start=200").items():
+        if name not in fields:
+            raise ValueError(f"--set {name}={text}: FIELD must be one of TrainConfig's fields ({', '.join(sorted(fields))})")
+        overrides[name] = tuple(int(v) for v in text.split(",")) if isinstance(fields[name].default, tuple) else _json_or_text(text)
     dataclasses.replace(get_preset(preset), **overrides)  # out-of-range values: TrainConfig's own message
     return overrides
 
@@ -289,15 +301,7 @@ def parse_task_options(items: list[str]) -> dict[str, Any]:
     """``--train-task OPTION=VALUE`` items -> TaskConfig options (JSON values), checked by TaskConfig."""
     from weldcell.config import TaskConfig
 
-    options: dict[str, Any] = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        if not sep:
-            raise ValueError(f"--train-task {item!r}: give OPTION=VALUE, e.g. collision_penalty_scale=4")
-        try:
-            options[name] = json.loads(text)
-        except json.JSONDecodeError:
-            options[name] = text
+    options = {name: _json_or_text(text) for name, text in _assignments(items, "--train-task", "collision_penalty_scale=4").items()}
     try:
         TaskConfig.from_options(**options)
     except TypeError as exc:  # an unknown option: TaskConfig names the known ones
