@@ -185,7 +185,7 @@ class MADDPG:
         """
         pre = self.actors.pre_activation(self._own(b.obs))  # (N, S, act_dim)
         actions = torch.where(self._own_slot, torch.tanh(pre).unsqueeze(2), b.actions)  # (N, S, N, act_dim)
-        q = self.critics(b.obs.flatten(2), actions.flatten(2))[0]  # the first head, (N, S)
+        q = self.critics(b.obs.flatten(2), actions.flatten(2), heads=1)[0]  # the first head only, (N, S)
         # A welding robot's action is ignored by the env: those samples carry no gradient for its actor
         # (neither through Q nor through the pre-tanh penalty).
         acting = self._own(b.acting)

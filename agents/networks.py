@@ -28,8 +28,11 @@ class AgentLinear(nn.Module):
         self.weight = nn.Parameter(torch.empty(n_agents, in_dim, out_dim).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.empty(n_agents, 1, out_dim).uniform_(-bound, bound))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
+    def forward(self, x: torch.Tensor, networks: int | None = None) -> torch.Tensor:
+        """``networks``: evaluate only the first this many (rows ``:networks``; all when None)."""
+        if networks is None:
+            return torch.baddbmm(self.bias, x, self.weight)
+        return torch.baddbmm(self.bias[:networks], x, self.weight[:networks])
 
 
 def agent_mlp(n_agents: int, in_dim: int, hidden: Sequence[int], out_dim: int) -> nn.Sequential:
@@ -94,17 +97,27 @@ class Critics(nn.Module):
         self.n_agents, self.n_heads, self.joint_obs_dim = n_agents, n_heads, joint_obs_dim
         self.net = agent_mlp(n_heads * n_agents, joint_obs_dim + joint_act_dim, hidden, 1)
 
-    def forward(self, joint_obs: torch.Tensor, joint_act: torch.Tensor) -> torch.Tensor:
+    def forward(self, joint_obs: torch.Tensor, joint_act: torch.Tensor, heads: int | None = None) -> torch.Tensor:
+        """``heads``: evaluate only the first this many heads of every robot (all when None) -> (heads, N, B).
+
+        The actor loss needs head 0 alone; evaluating the twin too would double its critic work
+        (forward and backward) for a value that is thrown away.
+        """
         first = self.net[0]
-        d, heads = self.joint_obs_dim, self.n_heads
+        d = self.joint_obs_dim
+        heads = self.n_heads if heads is None else heads
+        k = heads * self.n_agents  # networks h*N + i for h < heads come first
+        weight, bias = first.weight[:k], first.bias[:k]
         # Network h*N + i is head h of robot i; input row i goes to robot i's heads.
         if joint_obs.shape[0] == 1 and joint_act.shape[0] == 1:  # one input for all: one product
-            h = shared_input_linear(torch.cat([joint_obs[0], joint_act[0]], dim=-1), first.weight, first.bias)
+            h = shared_input_linear(torch.cat([joint_obs[0], joint_act[0]], dim=-1), weight, bias)
         elif joint_obs.shape[0] == 1:  # the observations shared, the actions per critic (the actor loss)
-            h = shared_input_linear(joint_obs[0], first.weight[:, :d], first.bias)
-            h = torch.baddbmm(h, joint_act.repeat(heads, 1, 1), first.weight[:, d:])
+            h = shared_input_linear(joint_obs[0], weight[:, :d], bias)
+            h = torch.baddbmm(h, joint_act.repeat(heads, 1, 1), weight[:, d:])
         else:  # a row per critic (a minibatch per robot)
             m = max(joint_obs.shape[0], joint_act.shape[0])
             xa = torch.cat([joint_obs.expand(m, -1, -1), joint_act.expand(m, -1, -1)], dim=-1)
-            h = torch.baddbmm(first.bias, xa.repeat(heads, 1, 1), first.weight)
-        return self.net[1:](h).view(heads, self.n_agents, -1)
+            h = torch.baddbmm(bias, xa.repeat(heads, 1, 1), weight)
+        for layer in self.net[1:]:
+            h = layer(h, k) if isinstance(layer, AgentLinear) else layer(h)
+        return h.view(heads, self.n_agents, -1)

@@ -128,6 +128,21 @@ def test_batched_networks_equal_separate_ones():
         torch.testing.assert_close(mu[i], expected)
 
 
+def test_critics_of_the_first_head_only_equal_that_head_of_all():
+    # The actor loss evaluates head 0 alone (heads=1): the same values as head 0 of the full twin
+    # evaluation, on each input path (shared, actions per critic, a row per critic).
+    learner = MADDPG(3, 4, 2, dataclasses.replace(SMALL, algo="matd3"))
+    batch = learner._stack(_batch(n_agents=3, obs_dim=4))
+    per_critic = batch.actions.flatten(2).expand(3, -1, -1) + torch.linspace(0.0, 0.2, 3).view(3, 1, 1)
+    for obs, act in ((batch.obs.flatten(2), batch.actions.flatten(2)), (batch.obs.flatten(2), per_critic),
+                     (batch.obs.flatten(2).expand(3, -1, -1), per_critic)):
+        both = learner.critics(obs, act)
+        first = learner.critics(obs, act, heads=1)
+        assert both.shape[0] == 2 and first.shape == (1, *both.shape[1:])
+        torch.testing.assert_close(first[0], both[0])
+        assert not torch.allclose(both[1], both[0])  # the twin is another network
+
+
 def test_actor_loss_of_a_robot_reaches_only_its_own_actor():
     learner = MADDPG(3, 3, 2, SMALL)
     batch = learner._stack(_batch(n_agents=3))
