@@ -364,6 +364,37 @@ class StudyRun:
         return dataclasses.replace(config, **self.train_overrides)
 
 
+def training_task(spec: StudyRun) -> Any:
+    """The TaskConfig ``spec`` trains on: the judged task, the preset's training-only options, then ``spec.train_task``."""
+    from agents.config import train_task_options
+    from weldcell.config import TaskConfig
+
+    return TaskConfig(**{**train_task_options(spec.preset, _task_options(spec)), **spec.train_task})
+
+
+def config_conflicts(spec: StudyRun) -> list[str]:
+    """How the run folder's config.json differs from what ``spec`` asks: ``"name saved -> asked"`` items.
+
+    Compares every TrainConfig field (the preset with ``--set``, the seed, the episodes) and every option of
+    the training task (``--train-task`` and the preset's); [] for a folder that matches or has no config.json.
+    """
+    from agents.config import TrainConfig
+    from agents.run_folder import saved_tasks
+
+    path = spec.run_dir / "config.json"
+    if not path.is_file():
+        return []
+    saved = json.loads(path.read_text())
+    conflicts = []
+    pairs = [("", TrainConfig.from_dict(saved["train"]), spec.train_config()), ("train task ", saved_tasks(saved)[0], training_task(spec))]
+    for prefix, had, wanted in pairs:
+        for f in dataclasses.fields(had):
+            a, b = getattr(had, f.name), getattr(wanted, f.name)
+            if a != b:
+                conflicts.append(f"{prefix}{f.name} {a} -> {b}")
+    return conflicts
+
+
 def read_judged(run_dir: str | os.PathLike) -> dict[str, Any] | None:
     """``RUN/judge.json`` of a finished run, else None."""
     path = Path(run_dir) / JUDGE_NAME
@@ -413,15 +444,17 @@ def _task_options(spec: StudyRun) -> dict[str, Any]:
 
 
 def _train(spec: StudyRun) -> None:
-    from agents.config import train_task_options
     from agents.trainer import Trainer
     from weldcell.config import TaskConfig
 
     config = spec.train_config()
-    task = _task_options(spec)
     # Evaluation on the task as given; training adds the preset's training-only task options.
-    train_task, eval_task = TaskConfig(**{**train_task_options(spec.preset, task), **spec.train_task}), TaskConfig(**task)
+    train_task, eval_task = training_task(spec), TaskConfig(**_task_options(spec))
     resume = (spec.run_dir / "checkpoints" / "latest.pt").exists()
+    conflicts = config_conflicts(spec) if resume else []
+    if conflicts:  # continuing a run started with other options would mix two experiments in one folder
+        raise OptionError(f"{spec.run_dir} was started with other options ({'; '.join(conflicts)}): "
+                          f"delete it or pick another --out to train this variant")
     print(f"== {'resuming' if resume else 'training'} {spec.label} on {spec.scene}: preset {spec.preset}, "
           f"weights {spec.weights}, seed {spec.seed}, {config.episodes} episodes", flush=True)
     trainer = Trainer(config, spec.scene, train_task, spec.run_dir, eval_task=eval_task, resume=resume, preset=spec.preset)
@@ -470,5 +503,5 @@ __all__ = [
     "MIN_OBSTACLE_FREE_RATE", "MAX_ROBOT_COLLISION_RATE", "STABLE_SUCCESS_RATE", "CRITERIA",
     "failed_criteria", "describe_failures", "Judgement", "judge_env", "evaluate_policy", "reference_metrics",
     "greedy_makespan", "judge", "read_eval_rows", "policy_path", "SolveStep", "SolveTrace", "solve_time",
-    "StudyRun", "RunInterrupted", "run_study_run", "read_judged",
+    "StudyRun", "RunInterrupted", "run_study_run", "read_judged", "training_task", "config_conflicts",
 ]

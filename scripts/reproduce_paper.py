@@ -68,8 +68,8 @@ sys.path.insert(0, str(ROOT))
 
 from agents.config import DEFAULT_PRESET, PRESETS, TrainConfig, get_preset  # noqa: E402
 from agents.study import (  # noqa: E402
-    JUDGE_EPISODES, JUDGE_START_JITTER_M, RunInterrupted, StudyRun, describe_failures, judge_env, read_eval_rows,
-    read_judged, reference_metrics, run_study_run,
+    JUDGE_EPISODES, JUDGE_START_JITTER_M, RunInterrupted, StudyRun, config_conflicts, describe_failures, judge_env,
+    read_eval_rows, read_judged, reference_metrics, run_study_run,
 )
 from weldcell.errors import WeldcellError  # noqa: E402
 from weldcell.files import atomic_write  # noqa: E402
@@ -257,13 +257,13 @@ def record_session(out: Path, part: str, specs: list[StudyRun], started: float, 
 
 
 def warn_reused(spec: StudyRun, judged: dict | None) -> None:
-    """A finished run trained with another preset or length than this command asks for is reused, loudly."""
+    """A finished run trained with other options than this command asks for (preset, --set, --train-task, episodes) is reused, loudly."""
     if judged is None:
         return
-    wanted = spec.train_config().episodes
-    if judged["preset"] != spec.preset or judged.get("config_episodes") != wanted:
-        print(f"WARNING: {spec.label} was trained with preset {judged['preset']}, {judged.get('config_episodes')} episodes; "
-              f"this command asks for {spec.preset}, {wanted}: it is reused (delete {spec.run_dir} or pick another --out to retrain)")
+    conflicts = config_conflicts(spec)
+    if conflicts:
+        print(f"WARNING: {spec.label} was trained with other options ({'; '.join(conflicts)}): its judged result is reused "
+              f"(delete {spec.run_dir} or pick another --out to retrain)")
 
 
 def _assignments(items: list[str], flag: str, example: str) -> dict[str, str]:

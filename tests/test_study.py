@@ -150,3 +150,29 @@ def test_without_training_an_untrained_run_is_missing(tmp_path):
     spec = StudyRun(part="seeds", name="paper", run_dir=tmp_path / "paper_seed0", scene="paper", weights="equal", seed=0,
                     preset="fast", greedy_makespan=None, train=False)
     assert run_study_run(spec) is None and not spec.run_dir.exists()
+
+
+def test_a_run_folder_names_each_option_it_was_trained_with_that_differs(tiny_run):
+    import dataclasses
+
+    spec, _ = tiny_run
+    assert study.config_conflicts(spec) == []  # the folder was trained with exactly these options
+    other = dataclasses.replace(spec, train_overrides={**TINY, "actor_lr": 5e-4}, train_task={"collision_penalty_scale": 2.0})
+    assert study.config_conflicts(other) == ["actor_lr 0.001 -> 0.0005", "train task collision_penalty_scale 1.0 -> 2.0"]
+    assert study.config_conflicts(dataclasses.replace(spec, episodes=8)) == ["episodes 6 -> 8"]
+
+
+def test_a_started_run_does_not_resume_under_other_options(tiny_run, tmp_path):
+    import dataclasses
+    import shutil
+
+    from weldcell.errors import OptionError
+
+    spec, _ = tiny_run
+    started = tmp_path / "cell_seed0"
+    shutil.copytree(spec.run_dir, started)
+    (started / study.JUDGE_NAME).unlink()
+    (started / study.TRAINED_NAME).unlink()  # a training that stopped before its end
+    variant = dataclasses.replace(spec, run_dir=started, train_task={"collision_penalty_scale": 2.0}, log_file=False)
+    with pytest.raises(OptionError, match=r"started with other options \(train task collision_penalty_scale 1.0 -> 2.0\)"):
+        run_study_run(variant)
