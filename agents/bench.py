@@ -86,7 +86,7 @@ def training_throughput(config: Any, scene: str, episodes: int = 20) -> tuple[fl
 
 
 def learner_bench(
-    preset: str = "fast", scene: str = "paper", seconds: float = 10.0, episodes: int = 20, out: Callable[[str], None] = print,
+    preset: str | None = None, scene: str = "paper", seconds: float = 10.0, episodes: int = 20, out: Callable[[str], None] = print,
     torch_threads: tuple[int, ...] = (1, 2),
 ) -> None:
     """Print updates/s and the time over the arithmetic floor at batch 128, 256 and 1024 for each torch
@@ -95,9 +95,10 @@ def learner_bench(
     import torch
 
     import weldcell
-    from agents.config import get_preset
+    from agents.config import DEFAULT_PRESET, get_preset
     from weldcell.benchmarks.common import machine_line
 
+    preset = preset or DEFAULT_PRESET
     config = get_preset(preset)
     env = weldcell.parallel_env(scene)
     n, obs_dim = len(env.possible_agents), int(env.observation_space(env.possible_agents[0]).shape[0])

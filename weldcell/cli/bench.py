@@ -130,7 +130,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="MADDPG updates/s at batch 128, 256 and 1024 on random data, each against its arithmetic floor "
         "(its matmul FLOPs over the best bmm rate on its layer shapes, measured in the same run), then a short training run's env steps/s.",
     )
-    learner.add_argument("--preset", default="fast", help="learner preset (default: %(default)s)")
+    from agents.config import DEFAULT_PRESET  # the CLI may import agents/; the config module is torch-free
+
+    learner.add_argument("--preset", default=DEFAULT_PRESET, help="learner preset (default: %(default)s, the training default)")
     _scene(learner)
     learner.add_argument("--seconds", type=finite_float, default=10.0, help="seconds of updates per batch size (default: %(default)s)")
     learner.add_argument("--episodes", type=int, default=20, help="episodes of the training run; 0 skips it (default: %(default)s)")
