@@ -66,17 +66,6 @@ class Actors(nn.Module):
         return torch.tanh(self.net(obs))
 
 
-def shared_input_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
-    """x (B, in) @ weight (K, in, out) (+ bias (K, 1, out)) for K networks with the same input -> (K, B, out).
-
-    One (B, in) x (in, K*out) matrix product instead of K batched ones on copies of x.
-    """
-    k, d, out = weight.shape
-    w = weight.transpose(0, 1).reshape(d, k * out)
-    y = x @ w if bias is None else torch.addmm(bias.reshape(1, k * out), x, w)
-    return y.view(-1, k, out).transpose(0, 1)
-
-
 class Critics(nn.Module):
     """Q_1..Q_N over all observations x and all actions a (centralised training).
 
@@ -84,10 +73,11 @@ class Critics(nn.Module):
     (row i goes to Q_i) or M = 1 (every critic gets the same input) -> (H, N, B),
     H = ``n_heads`` independent critics per robot (1, or 2 for MATD3's clipped double-Q).
 
-    The first layer is W_x x + W_a a + b: its observation and action parts are
-    multiplied separately, so an input that all critics share (x always, a in the
-    TD target) is one matrix product, and the actor loss, whose actions differ
-    per critic, multiplies only the small action part per critic.
+    The first layer is W_x x + W_a a + b. An input that all critics share (x always, a in the TD
+    target) is passed to the batched product as a stride-0 view (``expand``), not copied per critic;
+    the actor loss, whose actions differ per critic, multiplies only the small action part per critic.
+    (One (B, in) x (in, K*out) product instead measured ~30 % slower with the next layer and the
+    backward included: its weight must be copied into that shape and its output read transposed.)
     """
 
     def __init__(
@@ -109,10 +99,10 @@ class Critics(nn.Module):
         k = heads * self.n_agents  # networks h*N + i for h < heads come first
         weight, bias = first.weight[:k], first.bias[:k]
         # Network h*N + i is head h of robot i; input row i goes to robot i's heads.
-        if joint_obs.shape[0] == 1 and joint_act.shape[0] == 1:  # one input for all: one product
-            h = shared_input_linear(torch.cat([joint_obs[0], joint_act[0]], dim=-1), weight, bias)
+        if joint_obs.shape[0] == 1 and joint_act.shape[0] == 1:  # one input for all critics
+            h = torch.baddbmm(bias, torch.cat([joint_obs, joint_act], dim=-1).expand(k, -1, -1), weight)
         elif joint_obs.shape[0] == 1:  # the observations shared, the actions per critic (the actor loss)
-            h = shared_input_linear(joint_obs[0], weight[:, :d], bias)
+            h = torch.baddbmm(bias, joint_obs.expand(k, -1, -1), weight[:, :d])
             h = torch.baddbmm(h, joint_act.repeat(heads, 1, 1), weight[:, d:])
         else:  # a row per critic (a minibatch per robot)
             m = max(joint_obs.shape[0], joint_act.shape[0])
