@@ -296,7 +296,18 @@ FAST_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # in 300 episodes reached 70 % success (docs/learner.md, "Why evaluations collapsed").
 })
 
-TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": FAST_TRAIN_TASK}
+MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
+    **FAST_TRAIN_TASK,
+    # Once no arc is claimable our reading of r_d (eq. 4) pays a free robot 0 whatever it does, and with
+    # nothing to damp it the learned idle robots coasted: 0.9-4.4 m of the final checkpoints' 5.2-9.3 m
+    # per episode on paper (scripts/path_phases.py, 10 seeds), and the contacts of seeds 4, 7 and 8
+    # happened while idle. With -1 x speed (m/s) for an idle robot (10 seeds, 400 episodes): paths of the
+    # solved checkpoints 1.04-1.30x the planner's (1.36-1.81x without), final checkpoint solved in 5 of
+    # 10 (4), any policy solved in 7 (6), median time to solve 6.1 min (9.8, on a busier machine).
+    "idle_motion_penalty": 1.0,
+})
+
+TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": MATD3_TRAIN_TASK}
 """Each preset's training-only task options. ``weldcell train`` builds the training task from the user's
 task flags and these, for every option the user did not give (an explicit flag wins); the evaluation task
 is the user's task flags alone. The learner itself (``agents.trainer.Trainer``) takes both tasks built."""
