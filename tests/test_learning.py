@@ -14,7 +14,8 @@ seeds 0-9 under ``ATEN_CPU_CAPABILITY=default|avx2`` and ``MKL_CBWR=COMPATIBLE``
 the seeds here (default: seed 0). Measured over those 40 runs (2026-12-15,
 after the learner issue's changes): the best checkpoint welded both arcs in
 100 % of the 20 evaluation episodes in every run, against the 80 % asked
-below; the final checkpoint in 80-100 % (80 % once, 90-95 % four times). The
+below; the final checkpoint in 80-100 % (80 % once, 90-95 % four times; the same
+summary again after the critics' first-layer change, 2026-12-15 13:10). The
 final is printed, not asserted: one change earlier (the pre-tanh penalty not
 yet masked for welding samples) it fell to 0 % in 2 of the 40 runs, so it is
 not yet a property the learner holds on every CPU (docs/learner.md, "Why
