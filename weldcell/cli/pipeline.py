@@ -67,12 +67,11 @@ def run(args: argparse.Namespace) -> int:
 
     # The final checkpoint beside the best: a best picked among many evaluations can flatter a learner
     # whose last policy does not hold.
-    final = result.latest_checkpoint if checkpoint != result.latest_checkpoint else None
-    names = f"{checkpoint.name}{', ' + final.name if final else ''}"
-    print(f"[2/4] evaluating {names} and the greedy policy, {args.eval_episodes_final} episodes each")
+    evaluated = [checkpoint] + ([result.latest_checkpoint] if result.latest_checkpoint != checkpoint else [])
+    print(f"[2/4] evaluating {', '.join(c.name for c in evaluated)} and the greedy policy, {args.eval_episodes_final} episodes each")
     stem = scene_stem(scene)
     written = []
-    for ckpt in (checkpoint, final) if final else (checkpoint,):
+    for ckpt in evaluated:
         learned = run_evaluation(ckpt, None, scene, args.eval_episodes_final, 0, {}, trainer.config.device, progress)
         written.append(learned.write_json(run_dir / f"eval_{ckpt.stem}_{stem}.json"))
         print(f"{trainer.config.algo.upper()} ({ckpt}):\n{format_metrics(learned.metrics)}")
