@@ -96,6 +96,9 @@ def learner_bench(
 
     import weldcell
     from agents.config import DEFAULT_PRESET, get_preset
+    from agents.maddpg import flush_denormals_in_process, resolve_threads
+
+    flush_denormals_in_process()  # as `weldcell train` does
     from weldcell.benchmarks.common import machine_line
 
     preset = preset or DEFAULT_PRESET
@@ -110,7 +113,7 @@ def learner_bench(
         torch.set_num_threads(threads)
         for row in update_floor_rows(config, n, obs_dim, seconds=seconds):
             out(f"{threads:7d}  {row['batch']:5d}  {row['updates_per_s']:9.1f}  {row['gflop']:12.2f}  {row['matmul_gflops']:11.0f}  {row['floor_ratio']:.2f}x")
-    torch.set_num_threads(config.torch_threads)
+    torch.set_num_threads(resolve_threads(config.torch_threads))
     if episodes > 0:
         steps, updates = training_throughput(config, scene, episodes)
         out(f"training ({episodes} episodes): {steps:.0f} env steps/s overall, {updates:.1f} updates/s while updating")

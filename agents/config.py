@@ -144,8 +144,10 @@ class TrainConfig:
     """Seed of the networks, the noise, the replay sampling and the start jitter."""
     device: str = "auto"
     """Torch device: auto (CUDA where present, else CPU), cpu, cuda or cuda:N."""
-    torch_threads: int = 1
-    """CPU threads torch may use; small networks run fastest on one thread, and others share the machine."""
+    # Measured (paper, matd3, 60 episodes, seed 0, idle 2-core Xeon): 46.8 s with 2 threads against 61.8 s
+    # with 1; runs that share the machine (reproduce_paper.py --jobs 2) take one each.
+    torch_threads: int = 0
+    """CPU threads torch may use; 0: one per core this process may run on (agents.maddpg.resolve_threads)."""
 
     def __post_init__(self) -> None:
         # Every float must be finite first: NaN fails no ">=" test by itself and
@@ -185,7 +187,7 @@ class TrainConfig:
             "eval_episodes": (self.eval_episodes >= 1, "a whole number >= 1"),
             "checkpoint_every_episodes": (self.checkpoint_every_episodes >= 1, "a whole number >= 1"),
             "seed": (0 <= self.seed <= MAX_SEED, f"a whole number in 0..{MAX_SEED}"),
-            "torch_threads": (self.torch_threads >= 1, "a whole number >= 1"),
+            "torch_threads": (self.torch_threads >= 0, "a whole number >= 0 (0: one per core)"),
             "actor_hidden": (len(self.actor_hidden) >= 1 and min(self.actor_hidden) >= 1, "widths >= 1, e.g. 256,128"),
             "critic_hidden": (len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1, "widths >= 1, e.g. 256,128,64"),
         }
@@ -318,6 +320,9 @@ LEGACY_TRAIN_TASK_OPTIONS: dict[str, str] = {
 }
 """TrainConfig fields of run folders from before the training task -> the task option each raised in the training env."""
 
+EXECUTION_FIELDS = ("device", "torch_threads")
+"""TrainConfig fields that say where a run executes, not what it learns: ``--resume`` may change them, and a study reuses runs that differ in them."""
+
 DEFAULT_PRESET = "matd3"
 
 
@@ -339,5 +344,5 @@ def train_task_options(preset: str, given: dict[str, Any]) -> dict[str, Any]:
 
 __all__ = [
     "TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "DEFAULT_PRESET", "get_preset",
-    "TRAIN_TASK_OVERRIDES", "train_task_options",
+    "TRAIN_TASK_OVERRIDES", "train_task_options", "EXECUTION_FIELDS",
 ]

@@ -355,10 +355,11 @@ class StudyRun:
         return f"{self.part}/{self.run_dir.name}"
 
     def train_config(self) -> Any:
-        """The preset with this run's seed, its kept policies and one torch thread."""
+        """The preset with this run's seed, its kept policies and one torch thread when runs share the machine."""
         from agents.config import get_preset
 
-        config = dataclasses.replace(get_preset(self.preset), seed=self.seed, keep_policies=True, torch_threads=1)
+        threads = 1 if self.threads == 1 else get_preset(self.preset).torch_threads
+        config = dataclasses.replace(get_preset(self.preset), seed=self.seed, keep_policies=True, torch_threads=threads)
         if self.episodes is not None:
             config = dataclasses.replace(config, episodes=self.episodes)
         return dataclasses.replace(config, **self.train_overrides)
@@ -375,10 +376,11 @@ def training_task(spec: StudyRun) -> Any:
 def config_conflicts(spec: StudyRun) -> list[str]:
     """How the run folder's config.json differs from what ``spec`` asks: ``"name saved -> asked"`` items.
 
-    Compares every TrainConfig field (the preset with ``--set``, the seed, the episodes) and every option of
+    Compares every TrainConfig field but where it runs (the preset with ``--set``, the seed, the episodes; not
+    ``agents.config.EXECUTION_FIELDS``) and every option of
     the training task (``--train-task`` and the preset's); [] for a folder that matches or has no config.json.
     """
-    from agents.config import TrainConfig
+    from agents.config import EXECUTION_FIELDS, TrainConfig
     from agents.run_folder import saved_tasks
 
     path = spec.run_dir / "config.json"
@@ -390,7 +392,7 @@ def config_conflicts(spec: StudyRun) -> list[str]:
     for prefix, had, wanted in pairs:
         for f in dataclasses.fields(had):
             a, b = getattr(had, f.name), getattr(wanted, f.name)
-            if a != b:
+            if a != b and not (prefix == "" and f.name in EXECUTION_FIELDS):
                 conflicts.append(f"{prefix}{f.name} {a} -> {b}")
     return conflicts
 

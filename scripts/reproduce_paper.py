@@ -177,6 +177,13 @@ class References:
 # --- running the runs of a part ---------------------------------------------------------------
 
 
+def _worker_start() -> None:
+    """A study worker process exists to train (agents.maddpg.flush_denormals_in_process)."""
+    from agents.maddpg import flush_denormals_in_process
+
+    flush_denormals_in_process()
+
+
 def run_specs(specs: list[StudyRun], jobs: int) -> tuple[dict[str, dict | None], list[str], list[str]]:
     """Train and judge what is not judged yet (up to ``jobs`` at once) -> (judge.json by label, trained, judged)."""
     results: dict[str, dict | None] = {}
@@ -210,7 +217,9 @@ def run_specs(specs: list[StudyRun], jobs: int) -> tuple[dict[str, dict | None],
     else:
         for spec in todo:
             spec.log_file, spec.threads = True, 1  # side by side: a log each, one physics thread each
-        with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with concurrent.futures.ProcessPoolExecutor(
+            max_workers=jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_start
+        ) as pool:
             futures = {pool.submit(run_study_run, spec): spec for spec in todo}
             print(f"== {len(todo)} run(s), {jobs} at a time; each writes RUN/study.log", flush=True)
             try:
@@ -718,6 +727,9 @@ def main() -> int:
 
     import torch
 
+    from agents.maddpg import flush_denormals_in_process
+
+    flush_denormals_in_process()  # a process that trains (--jobs 1): before torch starts its threads
     torch.set_num_threads(1)  # the references' and figures' rollouts: small networks, and the cores are shared
     started = time.time()
     refs = References(args.out)

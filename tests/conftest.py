@@ -56,3 +56,14 @@ def write_scene(tmp_path):
 
 TWO_ROBOTS = [("robot_a", -0.5, -0.5), ("robot_b", 0.5, -0.5)]
 TWO_ARCS = [("1", (-0.5, 0.0), (-0.5, 0.3)), ("2", (0.5, 0.0), (0.5, 0.3))]
+
+
+@pytest.fixture(autouse=True)
+def _ieee_floats_after_each_test():
+    """`weldcell train` flushes subnormal floats for its whole process (agents.maddpg.flush_denormals_in_process);
+    a test that runs it in-process must not leave the mode to the next (hypothesis refuses to run under it)."""
+    yield
+    import sys
+
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_flush_denormal(False)

@@ -9,7 +9,7 @@ from torch import nn
 
 from agents.buffer import Batch, ReplayBuffer
 from agents.config import FAST, PAPER, TrainConfig
-from agents.maddpg import MADDPG, clip_grad_norm_per_agent_, resolve_device, soft_update, td_target
+from agents.maddpg import MADDPG, clip_grad_norm_per_agent_, resolve_device, resolve_threads, soft_update, td_target
 from agents.noise import GaussianNoise
 from weldcell.errors import OptionError
 
@@ -52,6 +52,26 @@ def test_soft_update_is_tau_interpolation():
     torch.testing.assert_close(target.weight, torch.tensor([[-0.5, 0.5]]))
     torch.testing.assert_close(target.bias, torch.tensor([1.0]))
     torch.testing.assert_close(source.bias, torch.tensor([4.0]))  # the source is untouched
+
+
+def test_updates_flush_subnormal_floats_and_leave_the_mode_as_it_was():
+    # Adam's moments of dead units decay into the subnormal range, where x86 is ~30x slower (agents.maddpg.flushed_denormals).
+    if not torch.set_flush_denormal(False):
+        pytest.skip("this CPU cannot flush subnormal floats")
+    tiny = torch.tensor([1e-39])
+    seen = []
+    learner = MADDPG(2, 3, 2, SMALL)
+    original = learner.critic_losses
+    learner.critic_losses = lambda b: (seen.append((tiny * 1.0).item()), original(b))[1]
+    learner.update(_batch())
+    assert seen == [0.0]  # flushed inside the update
+    assert (tiny * 1.0).item() > 0.0  # IEEE subnormals again after it: other code is not touched
+    torch.set_flush_denormal(True)
+    try:
+        learner.update(_batch())
+        assert (tiny * 1.0).item() == 0.0  # a caller who flushes keeps flushing
+    finally:
+        torch.set_flush_denormal(False)
 
 
 def test_td_target_stops_at_termination_and_bootstraps_through_truncation():
@@ -262,6 +282,16 @@ def test_config_round_trip_and_validation():
         dataclasses.replace(PAPER, tau=0.0)
     with pytest.raises(OptionError, match="bogus"):
         TrainConfig.from_dict({"bogus": 1})
+
+
+def test_torch_threads_zero_is_one_per_usable_core(monkeypatch):
+    import os
+
+    assert resolve_threads(3) == 3
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 5, 7}, raising=False)
+    assert resolve_threads(0) == 3
+    with pytest.raises(OptionError, match="--torch-threads -1"):
+        dataclasses.replace(PAPER, torch_threads=-1)
 
 
 def test_device_auto_is_cpu_without_cuda():

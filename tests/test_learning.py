@@ -68,6 +68,9 @@ CONFIG = dataclasses.replace(
     eval_episodes=20,
     checkpoint_every_episodes=150,
     save_buffer=False,
+    # A second thread buys nothing on networks this small (17.0 s against 16.9 s for this test), and
+    # the seeds x kernels check behind the figures above ran on one.
+    torch_threads=1,
     seed=0,
 )
 

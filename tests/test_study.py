@@ -160,6 +160,10 @@ def test_a_run_folder_names_each_option_it_was_trained_with_that_differs(tiny_ru
     other = dataclasses.replace(spec, train_overrides={**TINY, "actor_lr": 5e-4}, train_task={"collision_penalty_scale": 2.0})
     assert study.config_conflicts(other) == ["actor_lr 0.001 -> 0.0005", "train task collision_penalty_scale 1.0 -> 2.0"]
     assert study.config_conflicts(dataclasses.replace(spec, episodes=8)) == ["episodes 6 -> 8"]
+    # Where a run executes is not what it learned: a study alone (threads None) gives torch every core.
+    alone = dataclasses.replace(spec, threads=None)
+    assert spec.train_config().torch_threads == 1 and alone.train_config().torch_threads == 0
+    assert study.config_conflicts(alone) == []
 
 
 def test_a_started_run_does_not_resume_under_other_options(tiny_run, tmp_path):

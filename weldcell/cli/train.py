@@ -48,9 +48,6 @@ from weldcell.plotting import scene_stem
 
 # --- the subcommand ---------------------------------------------------------------------
 
-# What --resume lets you change; anything else comes from the run's config.json.
-_RESUME_OVERRIDES = ("episodes", "device", "torch_threads")
-
 # The preset that --algo picks when --preset is not given.
 _ALGO_PRESETS = {"matd3": "matd3", "maddpg": "fast"}
 
@@ -136,9 +133,12 @@ def default_run_dir(scene: str, preset: str, seed: int) -> Path:
 
 def make_trainer(args: argparse.Namespace, log=print):
     """A Trainer from parsed ``train`` (or ``pipeline``) arguments."""
-    from agents.config import TrainConfig
+    from agents.config import EXECUTION_FIELDS, TrainConfig
+    from agents.maddpg import flush_denormals_in_process
     from agents.run_folder import saved_tasks
     from agents.trainer import Trainer
+
+    flush_denormals_in_process()  # this process exists to train: torch's threads, started later, inherit the mode
 
     if args.resume:
         if args.out is None:
@@ -155,13 +155,15 @@ def make_trainer(args: argparse.Namespace, log=print):
         train_flags = given_flags(args, args._train_fields)
         task_flags = task_options_from_args(args, args._task_fields)
         refused = ["--preset"] if args.preset is not None else []
-        refused += [f"--{n.replace('_', '-')}" for n in sorted(set(train_flags) - set(_RESUME_OVERRIDES))]
+        # What --resume lets you change: the run's length and where it executes; the rest is config.json's.
+        changeable = ("episodes", *EXECUTION_FIELDS)
+        refused += [f"--{n.replace('_', '-')}" for n in sorted(set(train_flags) - set(changeable))]
         refused += task_flag_names(sorted(task_flags))
         if refused:
             raise OptionError(
                 f"--resume continues {args.out} with its saved config; drop "
                 + ", ".join(refused)
-                + " (only --episodes, --device, --torch-threads may change) or start a new --out"
+                + f" (only {', '.join('--' + n.replace('_', '-') for n in changeable)} may change) or start a new --out"
             )
         config = dataclasses.replace(TrainConfig.from_dict(saved["train"]), **train_flags)
         train_task, eval_task = saved_tasks(saved)  # a folder without train_task: the task (see saved_tasks)
