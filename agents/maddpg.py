@@ -119,9 +119,8 @@ def flushed_denormals() -> Iterator[None]:
 
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """θ' ← τθ + (1-τ)θ' for every parameter (Algorithm 1, line 17)."""
-    with torch.no_grad():
-        for t, s in zip(target.parameters(), source.parameters()):
-            t.lerp_(s, tau)  # t + τ(s - t)
+    with torch.no_grad():  # t + τ(s - t), one call over all tensors (as torch.optim's foreach paths do)
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
 
 
 def td_target(rewards: torch.Tensor, next_q: torch.Tensor, terminated: torch.Tensor, gamma: float) -> torch.Tensor:
