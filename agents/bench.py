@@ -97,9 +97,9 @@ def learner_bench(
     import weldcell
     from agents.config import DEFAULT_PRESET, get_preset
     from agents.maddpg import flush_denormals_in_process, resolve_threads
+    from weldcell.benchmarks.common import machine_line
 
     flush_denormals_in_process()  # as `weldcell train` does
-    from weldcell.benchmarks.common import machine_line
 
     preset = preset or DEFAULT_PRESET
     config = get_preset(preset)

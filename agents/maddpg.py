@@ -103,9 +103,9 @@ def flushed_denormals() -> Iterator[None]:
     arithmetic falls off its fast path: in a 60-episode `matd3` run on `paper`
     the fused Adam step took 2.4 ms instead of 0.4 ms and the run 82.6 s
     instead of 61.8 s, with the same losses to the last digit (our 2-core
-    Xeon). The mode is the CPU's, for the whole thread, so it is set around
-    each update only: the physics, numpy and the caller's code keep IEEE
-    arithmetic.
+    Xeon). The mode is the CPU's, for the whole thread, so it is set only
+    around a ``Trainer.train`` call and each ``MADDPG.update`` (nested, the
+    inner one changes nothing): the caller's code keeps IEEE arithmetic.
     """
     probe = torch.tensor([_SUBNORMAL])
     was_flushing = bool((probe * 1.0).item() == 0.0)

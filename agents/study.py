@@ -358,8 +358,9 @@ class StudyRun:
         """The preset with this run's seed, its kept policies and one torch thread when runs share the machine."""
         from agents.config import get_preset
 
-        threads = 1 if self.threads == 1 else get_preset(self.preset).torch_threads
-        config = dataclasses.replace(get_preset(self.preset), seed=self.seed, keep_policies=True, torch_threads=threads)
+        preset = get_preset(self.preset)
+        threads = 1 if self.threads == 1 else preset.torch_threads
+        config = dataclasses.replace(preset, seed=self.seed, keep_policies=True, torch_threads=threads)
         if self.episodes is not None:
             config = dataclasses.replace(config, episodes=self.episodes)
         return dataclasses.replace(config, **self.train_overrides)

@@ -233,7 +233,7 @@ class Trainer:
         self._stop_signal = None
         previous_handlers = self._install_signal_handlers()
         try:
-            with flushed_denormals():  # Adam's subnormal moments: a 60-episode paper run 58.2 s -> 46.7 s on 2 threads
+            with flushed_denormals():  # Adam's subnormal moments: a 60-episode paper run on 2 threads 58.2 s (updates only) -> 51.9 s
                 return self._train(total, progress, tqdm)
         finally:
             for sig, handler in previous_handlers.items():

@@ -38,6 +38,7 @@ from weldcell.cli.options import (
     add_dataclass_flags,
     add_task_flags,  # noqa: F401  (also imported from here by render and plot; the home is options)
     check_run_dir,
+    flag_name,
     given_flags,
     task_config,
     task_flag_names,
@@ -157,13 +158,13 @@ def make_trainer(args: argparse.Namespace, log=print):
         refused = ["--preset"] if args.preset is not None else []
         # What --resume lets you change: the run's length and where it executes; the rest is config.json's.
         changeable = ("episodes", *EXECUTION_FIELDS)
-        refused += [f"--{n.replace('_', '-')}" for n in sorted(set(train_flags) - set(changeable))]
+        refused += [flag_name(n) for n in sorted(set(train_flags) - set(changeable))]
         refused += task_flag_names(sorted(task_flags))
         if refused:
             raise OptionError(
                 f"--resume continues {args.out} with its saved config; drop "
                 + ", ".join(refused)
-                + f" (only {', '.join('--' + n.replace('_', '-') for n in changeable)} may change) or start a new --out"
+                + f" (only {', '.join(map(flag_name, changeable))} may change) or start a new --out"
             )
         config = dataclasses.replace(TrainConfig.from_dict(saved["train"]), **train_flags)
         train_task, eval_task = saved_tasks(saved)  # a folder without train_task: the task (see saved_tasks)
