@@ -277,7 +277,11 @@ FAST = dataclasses.replace(
 # episodes, seeds 0-2) seed 0's 23 policies judged after its first solved one were all solved, and
 # the final checkpoints of seeds 0 and 2 were solved; over 10 seeds the final was solved in 4
 # (docs/results.md; docs/learner.md, "The averaged policy").
-MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.002, lr_decay_start=200)
+# Its exploration noise ends at 0.1, not fast's 0.05: in the 10-seed study the late obstacle grazes
+# and robot contacts of the final checkpoints went away (obstacle-free >= 98 % in every best and final)
+# and the final was solved in 7 of 10 seeds, against 5 of 10 with 0.05 (docs/results.md, "Seeds").
+MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.002, lr_decay_start=200,
+                            noise_std_end=0.1)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
 """Named presets selectable with ``weldcell train --preset``."""
