@@ -12,11 +12,17 @@ Each robot-step is put in one phase by the state before the step:
 It also counts the robot-steps in contact (exact test of eq. 5) in each phase. This is how we found
 that idle robots coast (a third of the learned paths on ``paper``) and that some contacts happen while
 idle (docs/results.md, "Paths"). Deterministic policy, ±0.05 m start jitter, start seeds 0..episodes-1.
+
+With ``--orders`` it prints, per policy, who welded what (the commonest capture sequences, ``r0a2``:
+robot 0 captured arc 2) and the mean step of each robot's first capture: a makespan above greedy's is
+either another assignment or a slower approach to the same one (docs/results.md, "What we would try
+next"). ``greedy`` and ``planner`` may stand in for a checkpoint.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import sys
 
 import numpy as np
@@ -57,22 +63,65 @@ def phase_split(env, policy, seeds: list[int]) -> dict[str, np.ndarray]:
     return {k: v / len(seeds) for k, v in sums.items()}
 
 
+def weld_orders(env, policy, seeds: list[int]) -> tuple[collections.Counter, np.ndarray]:
+    """(sequences, first_capture): how often each capture sequence occurred (``"r0a0 r2a2 ..."``, in
+    the order of the captures, ties by robot), and (n,) the mean step of each robot's first capture
+    (NaN for a robot that never captured). ``env`` as for :func:`phase_split`."""
+    from weldcell.rollout import run_episodes
+
+    if env.num_envs != len(seeds):
+        raise ValueError(f"give one sub-environment per seed: {env.num_envs} for {len(seeds)} seeds")
+    captures: list[list[tuple[int, int, int]]] = [[] for _ in seeds]  # per episode (step, robot, arc)
+
+    def on_step(env, steps: np.ndarray) -> None:
+        cells = env.cells
+        for b, robot in zip(*np.nonzero((cells.captured_arc >= 0) & (steps >= 1)[:, None])):
+            captures[b].append((int(steps[b]), int(robot), int(cells.captured_arc[b, robot])))
+
+    run_episodes(env, policy, seeds, on_step=on_step)
+    sequences = collections.Counter(" ".join(f"r{r}a{a}" for _, r, a in sorted(c)) for c in captures)
+    first = np.full((len(seeds), env.n_robots), np.nan)
+    for e, episode in enumerate(captures):
+        for step, robot, _ in sorted(episode, reverse=True):
+            first[e, robot] = step
+    return sequences, np.nanmean(first, axis=0) if np.isfinite(first).any() else first[0]
+
+
+def _policy(name: str):
+    from weldcell.policies import make_policy
+
+    if name in ("greedy", "planner"):
+        return make_policy(name)
+    from agents.policy import load_policy
+
+    return load_policy(name, device="cpu")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("checkpoints", nargs="+", help="checkpoint files (best.pt, latest.pt, kept policies)")
+    parser.add_argument("checkpoints", nargs="+", help="checkpoint files (best.pt, latest.pt, kept policies), or greedy, planner")
     parser.add_argument("--scene", default="paper", help="scene the policy was trained on (default: %(default)s)")
     parser.add_argument("--episodes", type=int, default=50, help="episodes, side by side (default: %(default)s)")
+    parser.add_argument("--orders", action="store_true", help="print who welded what and each robot's first capture step instead")
     args = parser.parse_args(argv)
-    print("checkpoint  |  path m/episode: approach welding idle total  |  contact robot-steps/episode (robot; obstacle) by phase")
     import torch
 
     import weldcell
-    from agents.policy import load_policy
 
     torch.set_num_threads(1)
+    if not args.orders:
+        print("checkpoint  |  path m/episode: approach welding idle total  |  contact robot-steps/episode (robot; obstacle) by phase")
     for path in args.checkpoints:
         env = weldcell.vector_env(args.scene, num_envs=args.episodes, autoreset_mode="disabled", threads=1, start_jitter_m=0.05)
-        split = phase_split(env, load_policy(path, device="cpu"), list(range(args.episodes)))
+        seeds = list(range(args.episodes))
+        if args.orders:
+            sequences, first = weld_orders(env, _policy(path), seeds)
+            env.close()
+            print(f"{path}  |  first capture step per robot: {' '.join(f'{x:.1f}' for x in first)}")
+            for sequence, count in sequences.most_common(3):
+                print(f"    {count:3d}/{len(seeds)}  {sequence}")
+            continue
+        split = phase_split(env, _policy(path), seeds)
         env.close()
         p, r, o = split["path_m"], split["robot_contacts"], split["obstacle_contacts"]
         print(f"{path}  |  {p[0]:.2f} {p[1]:.2f} {p[2]:.2f} {p.sum():.2f}  |  "

@@ -1,4 +1,5 @@
-"""scripts/path_phases.py: the three phases add up to the evaluated path, and welding is the seams' length."""
+"""scripts/path_phases.py: the three phases add up to the evaluated path, welding is the seams' length, and the
+weld orders list every arc once per episode."""
 
 from __future__ import annotations
 
@@ -37,3 +38,18 @@ def test_greedy_paths_split_into_approach_welding_and_idle():
     assert split["path_m"][0] > 0.0 and split["path_m"][2] >= 0.0
     for key, field in (("robot_contacts", "robot_contact_steps"), ("obstacle_contacts", "obstacle_contact_steps")):
         assert split[key].sum() * len(seeds) == sum(getattr(e, field) for e in evaluation.episodes)
+
+
+def test_weld_orders_capture_every_arc_once_and_first_captures_precede_the_makespan():
+    seeds = [0, 1, 2, 3]
+    env = weldcell.vector_env("paper", num_envs=len(seeds), autoreset_mode="disabled", threads=1, start_jitter_m=0.05)
+    sequences, first = _module().weld_orders(env, GreedyPolicy(), seeds)
+    assert sum(sequences.values()) == len(seeds)
+    m, n = env.cells.n_arcs, env.n_robots
+    for sequence in sequences:
+        captures = [tuple(map(int, c[1:].split("a"))) for c in sequence.split()]
+        assert sorted(a for _, a in captures) == list(range(m))  # greedy welds every arc of paper, each once
+        assert {r for r, _ in captures} <= set(range(n))
+    again = weldcell.vector_env("paper", num_envs=len(seeds), autoreset_mode="disabled", threads=1, start_jitter_m=0.05)
+    makespan = evaluate(again, GreedyPolicy(), len(seeds), seed=0).metrics["makespan_steps_mean"]
+    assert first.shape == (n,) and np.all((first >= 1) & (first < makespan))
