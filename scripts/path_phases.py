@@ -16,7 +16,7 @@ idle (docs/results.md, "Paths"). Deterministic policy, ±0.05 m start jitter, st
 With ``--orders`` it prints, per policy, who welded what (the commonest capture sequences, ``r0a2``:
 robot 0 captured arc 2) and the mean step of each robot's first capture: a makespan above greedy's is
 either another assignment or a slower approach to the same one (docs/results.md, "What we would try
-next"). ``greedy`` and ``planner`` may stand in for a checkpoint.
+next"). A scripted policy's name (``greedy``, ``planner``) may stand in for a checkpoint.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import collections
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -80,26 +81,28 @@ def weld_orders(env, policy, seeds: list[int]) -> tuple[collections.Counter, np.
 
     run_episodes(env, policy, seeds, on_step=on_step)
     sequences = collections.Counter(" ".join(f"r{r}a{a}" for _, r, a in sorted(c)) for c in captures)
-    first = np.full((len(seeds), env.n_robots), np.nan)
+    first = np.full((len(seeds), env.n_robots), np.nan)  # (episode, robot) step of the first capture
     for e, episode in enumerate(captures):
-        for step, robot, _ in sorted(episode, reverse=True):
-            first[e, robot] = step
-    return sequences, np.nanmean(first, axis=0) if np.isfinite(first).any() else first[0]
+        for step, robot, _ in episode:
+            first[e, robot] = np.fmin(first[e, robot], step)  # fmin skips the NaN of "none yet"
+    captured = np.isfinite(first).sum(axis=0)
+    return sequences, np.where(captured > 0, np.nansum(first, axis=0) / np.maximum(captured, 1), np.nan)
 
 
 def _policy(name: str):
+    """A checkpoint file (``.pt`` or an existing path), else a scripted policy by name (its error lists them)."""
+    if name.endswith(".pt") or Path(name).exists():
+        from agents.policy import load_policy
+
+        return load_policy(name, device="cpu")
     from weldcell.policies import make_policy
 
-    if name in ("greedy", "planner"):
-        return make_policy(name)
-    from agents.policy import load_policy
-
-    return load_policy(name, device="cpu")
+    return make_policy(name)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("checkpoints", nargs="+", help="checkpoint files (best.pt, latest.pt, kept policies), or greedy, planner")
+    parser.add_argument("checkpoints", nargs="+", help="checkpoint files (best.pt, latest.pt, kept policies), or a scripted policy: greedy, planner")
     parser.add_argument("--scene", default="paper", help="scene the policy was trained on (default: %(default)s)")
     parser.add_argument("--episodes", type=int, default=50, help="episodes, side by side (default: %(default)s)")
     parser.add_argument("--orders", action="store_true", help="print who welded what and each robot's first capture step instead")
@@ -130,4 +133,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from weldcell.errors import WeldcellError
+
+    try:
+        sys.exit(main())
+    except WeldcellError as exc:  # a bad checkpoint or policy name: its message, no traceback
+        sys.exit(f"path_phases.py: {exc}")
