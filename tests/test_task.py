@@ -101,6 +101,14 @@ def test_bad_options_raise():
         weldcell.load("paper", weld_speed_mps=-1)
     with pytest.raises(OptionError, match="not a preset"):
         weldcell.load("paper", weights="heavy")
+    with pytest.raises(OptionError, match=r"weights='5,x,1': give three numbers k1,k2,k3"):
+        weldcell.load("paper", weights="5,x,1")
+    with pytest.raises(OptionError, match="give three finite numbers"):
+        weldcell.load("paper", weights="5,1")
+
+
+def test_weights_as_text_like_the_cli():
+    assert weldcell.load("paper", weights="5,1,1").task.config.weights == (5.0, 1.0, 1.0)
     with pytest.raises(OptionError, match="whole multiple"):
         weldcell.load("paper", control_timestep_s=0.105)
 

@@ -16,7 +16,7 @@ class TaskConfig:
     """Every task option; each is a keyword of :func:`weldcell.load` and a CLI flag."""
 
     weights: tuple[float, float, float] | str = (1.0, 1.0, 1.0)
-    """Reward weights (k1, k2, k3) of eq. (2), or a preset name: equal, weld, distance, collision."""
+    """Reward weights (k1, k2, k3) of eq. (2), as numbers or a "k1,k2,k3" string, or a preset name: equal, weld, distance, collision."""
     capture_radius_m: float = 0.05
     """A free robot starts welding an arc when its centre is this close to the arc's start."""
     weld_speed_mps: float = 0.1
@@ -53,6 +53,11 @@ class TaskConfig:
     e.g. Shimmy's DmControlCompatibilityV0); False returns the (n,) per-robot rewards."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.weights, str) and "," in self.weights:  # "5,1,1", as the CLI's --weights takes it
+            try:
+                self.weights = tuple(float(w) for w in self.weights.split(","))
+            except ValueError:
+                raise OptionError(f"weights={_plain(self.weights)}: give three numbers k1,k2,k3 or a preset name") from None
         if isinstance(self.weights, str):
             if self.weights not in rewards.WEIGHT_PRESETS:
                 raise OptionError(
