@@ -27,6 +27,8 @@ from weldcell.errors import CheckpointError
 
 
 _MASKS = ("acting", "next_acting")
+_OPTIONAL = (*_MASKS, "horizon")
+"""Fields a buffer saved before they existed lacks; each defaults to ones (every action applied, one-step returns)."""
 
 
 @dataclass
@@ -49,17 +51,22 @@ class Batch:
     """1.0 where robot i's action was applied; 0.0 where it was welding (the env ignored it), shape (S, N); default all 1."""
     next_acting: torch.Tensor | None = None
     """1.0 where robot i's next action will be applied (it is not welding in x'), shape (S, N); default all 1."""
+    horizon: torch.Tensor | None = None
+    """Steps h between x and x' (n-step returns, agents.nstep): rewards is Σ_{k<h} γ^k r_{t+k} and the target
+    bootstraps with γ^h; shape (S,), default all 1 (Algorithm 1's one-step transition)."""
 
     def __post_init__(self) -> None:
         for name in _MASKS:
             if getattr(self, name) is None:
                 setattr(self, name, torch.ones_like(self.rewards))
+        if self.horizon is None:
+            self.horizon = torch.ones_like(self.terminated)
 
 
 class ReplayBuffer:
-    """Fixed-size ring buffer of (x, a, r, x', terminated, truncated, acting)."""
+    """Fixed-size ring buffer of (x, a, r, x', terminated, truncated, acting, next_acting, horizon)."""
 
-    _FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated", "acting", "next_acting")
+    _FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated", "acting", "next_acting", "horizon")
 
     def __init__(self, capacity: int, n_agents: int, obs_dim: int, act_dim: int, seed: int | np.random.SeedSequence | None = None) -> None:
         self.capacity = int(capacity)
@@ -72,6 +79,7 @@ class ReplayBuffer:
         self.truncated = np.zeros(capacity, np.float32)
         self.acting = np.ones((capacity, n_agents), np.float32)
         self.next_acting = np.ones((capacity, n_agents), np.float32)
+        self.horizon = np.ones(capacity, np.float32)
         self.position = 0
         """Row the next transition is written to."""
         self.size = 0
@@ -108,11 +116,13 @@ class ReplayBuffer:
         truncated: np.ndarray,
         acting: np.ndarray | None = None,
         next_acting: np.ndarray | None = None,
+        horizon: np.ndarray | None = None,
     ) -> None:
-        """Store K joint transitions in order: (K, N, obs_dim), (K, N, act_dim), (K, N), (K, N, obs_dim), (K,), (K,), (K, N), (K, N).
+        """Store K joint transitions in order: (K, N, obs_dim), (K, N, act_dim), (K, N), (K, N, obs_dim), (K,), (K,), (K, N), (K, N), (K,).
 
         ``acting`` marks the robots whose action the env applied, ``next_acting``
-        those whose next action it will apply (default: every robot).
+        those whose next action it will apply (default: every robot); ``horizon``
+        is each row's number of steps from x to x' (default 1; see :class:`Batch`).
 
         One fancy-indexed write per field; rows wrap around the ring, and of more
         than ``capacity`` rows only the last ``capacity`` stay (as K single adds would leave it).
@@ -121,9 +131,10 @@ class ReplayBuffer:
         everyone = np.ones((k, self.n_agents), np.float32)
         acting = everyone if acting is None else acting
         next_acting = everyone if next_acting is None else next_acting
-        fields = (obs, actions, rewards, next_obs, terminated, truncated, acting, next_acting)
+        horizon = np.ones(k, np.float32) if horizon is None else horizon
+        fields = (obs, actions, rewards, next_obs, terminated, truncated, acting, next_acting, horizon)
         mask = self.acting.shape[1:]
-        shapes = (self.obs.shape[1:], self.actions.shape[1:], self.rewards.shape[1:], self.next_obs.shape[1:], (), (), mask, mask)
+        shapes = (self.obs.shape[1:], self.actions.shape[1:], self.rewards.shape[1:], self.next_obs.shape[1:], (), (), mask, mask, ())
         for name, values, shape in zip(self._FIELDS, fields, shapes):
             if np.shape(values) != (k, *shape):
                 raise ValueError(f"replay buffer add_batch: {name} has shape {np.shape(values)}, expected {(k, *shape)}")
@@ -233,10 +244,12 @@ class ReplayBuffer:
         """
         try:
             with np.load(path, allow_pickle=False) as data:
-                # Reads and CRC-checks every array; a buffer saved before the masks existed counts every action as applied.
-                arrays = {name: data[name] for name in self._FIELDS if name in data.files or name not in _MASKS}
+                # Reads and CRC-checks every array; a buffer saved before the masks (or the horizon) existed counts
+                # every action as applied (and every row as a one-step transition).
+                arrays = {name: data[name] for name in self._FIELDS if name in data.files or name not in _OPTIONAL}
                 for name in _MASKS:
                     arrays.setdefault(name, np.ones(arrays["rewards"].shape, np.float32))
+                arrays.setdefault("horizon", np.ones(arrays["terminated"].shape, np.float32))
                 rng_state = str(data["rng"])
                 generation = str(data["generation"]) if "generation" in data.files else None
                 position = int(data["position"]) if "position" in data.files else None

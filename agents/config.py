@@ -66,6 +66,8 @@ class TrainConfig:
     """Adam learning rate of the critics."""
     gamma: float = 0.95
     """Discount factor γ of the TD target (Algorithm 1, line 12)."""
+    n_step: int = 1
+    """Steps of reward in each TD target: y = Σ_{k<n} γ^k r_{t+k} + γ^n Q'(x_{t+n}), cut at the episode's end (agents.nstep); 1 is line 12's one-step target."""
     tau: float = 0.01
     """Soft target update rate τ: θ' ← τθ + (1-τ)θ' (Algorithm 1, line 17)."""
     batch_size: int = 1024
@@ -161,6 +163,7 @@ class TrainConfig:
         checks = {
             "gamma": (0.0 <= self.gamma <= 1.0, "a number in [0, 1]"),
             "tau": (0.0 < self.tau <= 1.0, "a number in (0, 1]"),
+            "n_step": (1 <= self.n_step <= 100, "a whole number in 1..100 (1: the one-step target of Algorithm 1)"),
             "batch_size": (self.batch_size >= 1, "a whole number >= 1"),
             "update_every_steps": (self.update_every_steps >= 1, "a whole number >= 1"),
             "num_envs": (self.num_envs >= 1, "a whole number >= 1 (1 steps one cell at a time)"),

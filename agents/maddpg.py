@@ -123,8 +123,8 @@ def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
         torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
 
 
-def td_target(rewards: torch.Tensor, next_q: torch.Tensor, terminated: torch.Tensor, gamma: float) -> torch.Tensor:
-    """y = r + γ (1 - terminated) Q'(x', a') (Algorithm 1, line 12).
+def td_target(rewards: torch.Tensor, next_q: torch.Tensor, terminated: torch.Tensor, gamma: float | torch.Tensor) -> torch.Tensor:
+    """y = r + γ (1 - terminated) Q'(x', a') (Algorithm 1, line 12); γ may be a per-row γ^h (n-step rows).
 
     Only a real terminal state (every arc welded) stops the bootstrap; a
     transition cut by the time limit (truncated) still bootstraps from x'.
@@ -223,7 +223,9 @@ class MADDPG:
             # r_i of robot i's own minibatch, or the team's mean reward for every critic.
             rewards = b.rewards.mean(dim=2).expand(self.n_agents, -1) if self.config.shared_reward else self._own(b.rewards)
             rewards = self.config.reward_scale * rewards
-            y = td_target(rewards, next_q, b.terminated.expand(self.n_agents, -1), self.config.gamma)
+            # An n-step row bootstraps with γ^h (h = its horizon, agents.nstep); one-step rows keep line 12 as it is.
+            gamma = self.config.gamma if self.config.n_step == 1 else self.config.gamma ** b.horizon.expand(self.n_agents, -1)
+            y = td_target(rewards, next_q, b.terminated.expand(self.n_agents, -1), gamma)
         q = self.critics(b.obs.flatten(2), b.actions.flatten(2))  # (heads, N, S)
         return (y - q).pow(2).mean(dim=2).sum(dim=0)
 

@@ -48,7 +48,7 @@ class ReferenceLearner:
         self.target_critics = [[_mlp(learner.target_critics.net, h * n + i) for h in range(heads)] for i in range(n)]
 
     def target(self, i: int, b: Batch, target_noise: torch.Tensor | None = None) -> torch.Tensor:
-        """y^j = r_i + γ (1 - terminated) min_h Q'_ih(x', a'_1..a'_N) for robot i's minibatch (line 12)."""
+        """y^j = r_i + γ (1 - terminated) min_h Q'_ih(x', a'_1..a'_N) for robot i's minibatch (line 12; γ^h for n-step rows)."""
         cfg = self.config
         with torch.no_grad():
             next_actions = []
@@ -60,7 +60,8 @@ class ReferenceLearner:
             xa = torch.cat([b.next_obs.flatten(1), torch.cat(next_actions, dim=1)], dim=1)
             next_q = torch.stack([q(xa).squeeze(-1) for q in self.target_critics[i]]).min(dim=0).values
             reward = b.rewards.mean(dim=1) if cfg.shared_reward else b.rewards[:, i]
-            return cfg.reward_scale * reward + cfg.gamma * (1.0 - b.terminated) * next_q
+            gamma = cfg.gamma if cfg.n_step == 1 else cfg.gamma ** b.horizon  # an n-step row: γ^h
+            return cfg.reward_scale * reward + gamma * (1.0 - b.terminated) * next_q
 
     def critic_loss(self, i: int, b: Batch, target_noise: torch.Tensor | None = None) -> torch.Tensor:
         """Σ_h mean_j (y^j - Q_ih(x^j, a^j))² (line 13)."""

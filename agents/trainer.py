@@ -53,6 +53,7 @@ import torch
 
 import weldcell
 from agents.buffer import ReplayBuffer
+from agents.nstep import NStepWindow
 from agents.config import TrainConfig
 from agents.maddpg import MADDPG, flushed_denormals, resolve_device, resolve_threads
 from agents.memory import available_memory_bytes, check_memory, estimate_memory  # noqa: F401  (re-exported)
@@ -342,6 +343,8 @@ class Trainer:
         self.noise.reset()  # line 2, for every episode of the round
         losses: list[dict[str, float]] = []
         ends: dict[int, tuple[int, int, int]] = {}  # id(result) -> env steps, updates, losses when it ended
+        # Every episode of the round starts and ends inside it, so the window is empty between rounds.
+        window = NStepWindow(cfg.n_step, cfg.gamma, B) if cfg.n_step > 1 else None
 
         def store_and_update(obs, actions, rewards, next_obs, terminated, truncated, live) -> None:
             reward = rewards.astype(np.float32)
@@ -349,9 +352,12 @@ class Trainer:
             # and its row is marked, so its critic sees the true joint action and its actor gets no gradient there.
             applied = self.env.applied_actions.astype(np.float32)
             acting, next_acting = (~self.env.ignored_actions).astype(np.float32), (~self.env.welding).astype(np.float32)
-            self.buffer.add_batch(
-                obs[live], applied[live], reward[live], next_obs[live], terminated[live], truncated[live], acting[live], next_acting[live]
-            )  # line 8
+            if window is None:
+                self.buffer.add_batch(
+                    obs[live], applied[live], reward[live], next_obs[live], terminated[live], truncated[live], acting[live], next_acting[live]
+                )  # line 8
+            else:  # n-step rows: a step is stored once its n-th successor (or its episode's end) is seen
+                self.buffer.add_batch(*window.push(obs, applied, reward, next_obs, terminated, truncated, acting, next_acting, live))
             before = self.env_steps
             self.env_steps += int(live.sum())
             due = self.env_steps // cfg.update_every_steps - before // cfg.update_every_steps
