@@ -57,8 +57,10 @@ import json
 import multiprocessing
 import os
 import platform
+import signal
 import statistics
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -178,10 +180,24 @@ class References:
 
 
 def _worker_start() -> None:
-    """A study worker process exists to train (agents.maddpg.flush_denormals_in_process)."""
+    """A study worker process exists to train (agents.maddpg.flush_denormals_in_process), and ends with its driver."""
     from agents.maddpg import flush_denormals_in_process
 
     flush_denormals_in_process()
+    threading.Thread(target=_end_with_driver, args=(os.getppid(),), daemon=True).start()
+
+
+def _end_with_driver(driver: int, grace_s: float = 60.0) -> None:
+    """When the driver dies (killed; Ctrl-C reaches the whole process group anyway), stop this worker.
+
+    Orphaned, a worker would train on unseen, then wait forever for its next run. It gets SIGTERM, on
+    which a training saves latest.pt and stops (``Trainer``), and after ``grace_s`` it exits.
+    """
+    while os.getppid() == driver:
+        time.sleep(1.0)
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(grace_s)
+    os._exit(1)
 
 
 def run_specs(specs: list[StudyRun], jobs: int) -> tuple[dict[str, dict | None], list[str], list[str]]:
