@@ -56,23 +56,21 @@ class NStepWindow:
         rows: list[tuple] = []
         for b in np.flatnonzero(live):
             queue = self._pending[b]
-            queue.append((obs[b], actions[b], acting[b], []))
-            for step in queue:  # every pending step's return gains this step's reward
-                step[3].append(rewards[b])
+            # [x_t, a_t, acting_t, R so far (float64), steps so far]
+            queue.append([obs[b], actions[b], acting[b], np.zeros(rewards.shape[1:]), 0])
+            for step in queue:  # every pending step's return gains this step's reward, discounted by its age
+                step[3] += self.gamma ** step[4] * rewards[b]
+                step[4] += 1
             ended = bool(terminated[b] or truncated[b])
-            while queue and (ended or len(queue[0][3]) == self.n):
-                o, a, act, collected = queue.popleft()
-                rows.append((o, a, self._discounted(collected), next_obs[b], terminated[b], truncated[b], act, next_acting[b],
-                             np.float32(len(collected))))
+            while queue and (ended or queue[0][4] == self.n):
+                o, a, act, total, h = queue.popleft()
+                rows.append((o, a, total.astype(rewards.dtype), next_obs[b], terminated[b], truncated[b], act, next_acting[b],
+                             np.float32(h)))
         if not rows:
             return self._empty(obs, actions, rewards, acting)
+        if len(rows) == 1:  # the usual case with one cell: no stacking
+            return tuple(np.asarray(field)[None] for field in rows[0])
         return tuple(np.stack(column) for column in zip(*rows))
-
-    def _discounted(self, rewards: list[np.ndarray]) -> np.ndarray:
-        total = np.zeros_like(rewards[0], dtype=np.float64)
-        for k, r in enumerate(rewards):
-            total += self.gamma**k * r
-        return total.astype(rewards[0].dtype)
 
     @staticmethod
     def _empty(obs, actions, rewards, acting) -> tuple[np.ndarray, ...]:
