@@ -191,6 +191,24 @@ def test_clearance_margin_penalises_near_contact_but_reports_exact_contact():
         weldcell.load("paper", clearance_margin_m=-0.1)
 
 
+def test_welder_clearance_margin_charges_only_the_free_robot_near_a_welder():
+    # Robot 1 captures arc_1 at its start (-0.6, -0.35); robot 0 then stands 0.06 m beside it (contact at 0.02 m).
+    for margin, expected in ((0.0, [0.0, 0.0]), (0.05, [-1.0, 0.0]), (0.03, [0.0, 0.0])):
+        env = weldcell.load("paper", welder_clearance_margin_m=margin)
+        env.reset()
+        env.physics.set_robot_positions(np.array([[-0.6, -0.35]]), [1])
+        env.task.after_step(env.physics)
+        assert env.task.state.robot_arc[1] == 0  # welding arc_1
+        welder = env.physics.robot_positions()[1]
+        env.physics.set_robot_positions(np.array([welder + [0.06, 0.0]]), [0])
+        env.task.after_step(env.physics)
+        assert env.task.state.robot_arc[1] == 0 and env.task.state.robot_arc[0] == -1
+        np.testing.assert_array_equal(env.task.reward_terms["collision"][:2], expected, err_msg=str(margin))
+        assert not env.task.robot_hit[:2].any()  # the reported flags are exact contacts
+    with pytest.raises(OptionError, match="welder_clearance_margin_m"):
+        weldcell.load("paper", welder_clearance_margin_m=-0.1)
+
+
 def test_collision_penalty_scale_multiplies_r_c_and_leaves_the_contact_flags():
     # Robot 0 inside obstacle_0 ((-0.5, 0.22), contact at <= 0.09 m) and robots 1, 2 0.015 m apart (contact at 0.02).
     positions = np.array([[-0.5, 0.26], [0.3, 0.5], [0.315, 0.5]])

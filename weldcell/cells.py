@@ -424,6 +424,9 @@ class WeldCells:
             margin = cfg.clearance_margin_m
             near_obstacle = self.obstacle_hit | rewards.any_contact(prox.d_obstacle, self._obstacle_contact, margin)
             near_robot = self.robot_hit | rewards.any_contact(prox.d_neighbour, self._robot_contact, margin)
+        if cfg.welder_clearance_margin_m > 0.0:  # a free robot keeps clear of welders, which cannot steer
+            near_robot = near_robot | rewards.near_welder(prox.d_neighbour, self._robot_contact, is_welding, self.others,
+                                                          cfg.welder_clearance_margin_m)
         r_c = rewards.collision_reward(near_obstacle, near_robot, cfg.robot_collision_penalty)
         if cfg.collision_penalty_scale != 1.0:
             r_c = cfg.collision_penalty_scale * r_c

@@ -36,6 +36,10 @@ class TaskConfig:
 
     A safety margin for training: the collision flags in ``info`` and every
     reported metric always use the exact contact test."""
+    welder_clearance_margin_m: float = 0.0
+    """r_c's robot term (eq. 5) of a free robot already fires this close to a welding one (||p_i - p_j|| <= D_i + D_j +
+    margin); 0 adds nothing to clearance_margin_m. A training option: a welder cannot steer, so only the free robot can
+    make room. The collision flags in ``info`` and every reported metric use the exact contact test."""
     collision_penalty_scale: float = 1.0
     """r_c (eq. 5) is multiplied by this; 1 is the paper. A training option: contact is what a solved policy must
     avoid, and eq. (5)'s -1 per step is small beside an episode's return (about +120 on paper)."""
@@ -80,7 +84,8 @@ class TaskConfig:
                 raise OptionError(f"{name}={_plain(value)}: must be a positive number")
         if not (isinstance(self.distance_potential_gamma, (int, float)) and 0.0 <= self.distance_potential_gamma <= 1.0):
             raise OptionError(f"distance_potential_gamma={_plain(self.distance_potential_gamma)}: must be a number in [0, 1] (0 is the paper's r_d)")
-        for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m", "collision_penalty_scale", "idle_motion_penalty"):
+        for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m", "welder_clearance_margin_m", "collision_penalty_scale",
+                     "idle_motion_penalty"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise OptionError(f"{name}={_plain(value)}: must be a number >= 0")

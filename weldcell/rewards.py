@@ -114,6 +114,20 @@ def robot_contacts(d_neighbour: np.ndarray, robot_radii: np.ndarray, others: np.
     return any_contact(d_neighbour, robot_contact_distance(robot_radii, others), margin)
 
 
+def near_welder(d_neighbour: np.ndarray, contact_distance: np.ndarray, welding: np.ndarray, others: np.ndarray, margin: float) -> np.ndarray:
+    """(..., n) bool: robot i is free and within D_i + D_j + margin of a robot j that is welding.
+
+    A training extension of eq. (5)'s robot term (task option ``welder_clearance_margin_m``): a welder
+    rides its seam and its actions are ignored, so only the free robot can make room; charging it
+    from farther away teaches it not to stop on a neighbour's seam. ``d_neighbour`` and
+    ``contact_distance`` (..., n, n-1) are per neighbour slot ``others[i]``; ``welding`` (..., n).
+    """
+    if d_neighbour.shape[-1] == 0:
+        return np.zeros(welding.shape, bool)
+    close = touching(d_neighbour, contact_distance, margin) & welding[..., others]
+    return ~welding & np.logical_or.reduce(close, axis=-1)
+
+
 def other_robots(n: int) -> np.ndarray:
     """(n, n-1): for each robot, the indices of all the others in order (neighbour slots)."""
     return np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64).reshape(n, n - 1)
