@@ -10,7 +10,9 @@ B = ``num_envs`` episodes at once, in this order:
 2. store: the live cells' transitions go into the replay buffer (line 8): the
    actions the env applied (zero for a welding robot) with the acting masks;
    a cell that ended waits for the round's last one, and the steps it is still
-   stepped meanwhile are never stored;
+   stepped meanwhile are never stored; with ``n_step`` > 1 each step is stored
+   as an n-step row (:mod:`agents.nstep`) once its n-th successor or its
+   episode's end is seen, so a round still ends with every step stored;
 3. update: one update round per ``update_every_steps`` transitions collected,
    so the replay ratio does not depend on B (lines 10-17); updates start with
    the first round that starts after the warm-up episodes;
