@@ -175,6 +175,18 @@ class References:
             write_json(self.path, self.data)
         return self.data[key]
 
+    def find(self, scene: str, weights: str) -> dict[str, Any] | None:
+        """The cached references of ``scene`` (or, for a cell file, of a file of the same name: runs copied from
+        another --out keep the path they were trained with), without computing them; None when absent."""
+        if f"{scene}|{weights}" in self.data:
+            return self.data[f"{scene}|{weights}"]
+        if scene.endswith(".xml"):
+            for key, value in self.data.items():
+                path, _, w = key.rpartition("|")
+                if w == weights and Path(path).name == Path(scene).name:
+                    return value
+        return None
+
 
 # --- running the runs of a part ---------------------------------------------------------------
 
@@ -635,7 +647,7 @@ def section_layouts(out: Path, refs: References) -> list[str]:
         group = [r for r in runs if r["name"] == name]
         if not group:
             continue
-        ref = refs.data.get(f"{group[0]['scene']}|{DEFAULT_WEIGHTS}")
+        ref = refs.find(group[0]["scene"], DEFAULT_WEIGHTS)
         walls = [r["train_wall_s"] for r in group]
         n = len(group)
         lines.append(row([
