@@ -103,3 +103,40 @@ def test_idle_motion_penalty_only_once_no_arc_is_claimable():
     np.testing.assert_allclose(rewards.idle_motion_reward(speed, welding, np.array([False, False]), 2.0), [-1.0, 0.0, 0.0])
     # Off by default (the paper).
     np.testing.assert_array_equal(rewards.idle_motion_reward(speed, welding, np.array([False, False]), 0.0), [0, 0, 0])
+
+
+def test_matched_distance_shares_the_arcs_out_closest_pair_first():
+    # Robots 0 and 1 both have arc 0 nearest (0.1 and 0.2 m); robot 2 welds. Arcs 0 and 1 are claimable, arc 2 is not.
+    d = np.array([[0.1, 0.5, 0.05],
+                  [0.2, 0.3, 0.9],
+                  [0.4, 0.6, 0.7]])
+    welding = np.array([False, False, True])
+    claimable = np.array([True, True, False])
+    np.testing.assert_allclose(rewards.distance_reward(d, welding, claimable), [-0.1, -0.2, 0.0])  # both drawn to arc 0
+    r_d, matched = rewards.matched_distance_reward(d, welding, claimable)
+    # (robot 0, arc 0) is the closest pair; robot 1 then gets arc 1; the welder nothing.
+    np.testing.assert_allclose(r_d, [-0.1, -0.3, 0.0])
+    np.testing.assert_array_equal(matched, [True, True, False])
+    # One claimable arc for two free robots: the nearer one is charged, the other is idle (0).
+    r_d, matched = rewards.matched_distance_reward(d, welding, np.array([True, False, False]))
+    np.testing.assert_allclose(r_d, [-0.1, 0.0, 0.0])
+    np.testing.assert_array_equal(matched, [True, False, False])
+    # ... and pays the idle-motion penalty, which the plain reading would give it only with nothing claimable.
+    speed = np.array([1.0, 0.5, 0.2])
+    np.testing.assert_allclose(rewards.idle_motion_reward(speed, welding, np.array([True, False, False]), 2.0, matched), [0.0, -1.0, 0.0])
+    # Cells side by side: each is paired on its own.
+    both, _ = rewards.matched_distance_reward(np.stack([d, d]), np.stack([welding, welding]), np.stack([claimable, claimable]))
+    np.testing.assert_allclose(both, [[-0.1, -0.3, 0.0]] * 2)
+
+
+def test_distance_matching_option_reaches_the_task_reward():
+    env = weldcell.load("paper", distance_matching=True)
+    env.reset()
+    # Robots 0 and 1 beside arc_1's start (-0.6, -0.35), robot 0 nearer; robot 2 far off.
+    env.physics.set_robot_positions(np.array([[-0.6, -0.25], [-0.6, -0.2], [0.6, 0.6]]))
+    env.task.after_step(env.physics)
+    starts = np.array([a.start for a in env.task.scene.arcs])
+    d = rewards.pairwise_distances(env.physics.robot_positions(), starts)
+    expected, _ = rewards.matched_distance_reward(d, np.zeros(3, bool), np.ones(4, bool))
+    np.testing.assert_allclose(env.task.reward_terms["distance"], expected)
+    assert expected[1] != -d[1].min()  # robot 1 is sent to another arc than its nearest

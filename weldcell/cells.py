@@ -245,7 +245,8 @@ class WeldCells:
         self._any_welding = bool(self.is_welding.any())
         self.proximity = self.observer.proximity(self.positions, self.velocities)
         if self.config.distance_potential_gamma > 0.0:  # Φ(s_0) of eq. (4), for the first step's shaping
-            start = rewards.distance_reward(self.proximity.d_start, self.is_welding, welding.claimable(self.state))
+            args = (self.proximity.d_start, self.is_welding, welding.claimable(self.state))
+            start = rewards.matched_distance_reward(*args)[0] if self.config.distance_matching else rewards.distance_reward(*args)
             self.potential = fresh(self.potential, 0.0)
             self.potential[cells] = start[cells]
         self._clock = time.perf_counter()
@@ -413,12 +414,16 @@ class WeldCells:
         if self._weld_changed or self._claimable is None:  # r_w and the claimable arcs change only with an event
             self._r_w, self._claimable = rewards.welding_reward(is_welding), welding.claimable(state)
         r_w, claimable = self._r_w, self._claimable
-        r_d = rewards.distance_reward(prox.d_start, is_welding, claimable)
+        matched = None
+        if cfg.distance_matching:  # r_d to a robot's own arc of a greedy pairing: free robots do not race for one arc
+            r_d, matched = rewards.matched_distance_reward(prox.d_start, is_welding, claimable)
+        else:
+            r_d = rewards.distance_reward(prox.d_start, is_welding, claimable)
         if cfg.distance_potential_gamma > 0.0:  # r_d as potential-based shaping: γΦ(s') - Φ(s), Φ = eq. (4)
             r_d, self.potential = rewards.potential_shaping(r_d, self.potential, cfg.distance_potential_gamma), r_d
         if cfg.idle_motion_penalty > 0.0:
             speed = np.hypot(self.velocities[..., 0], self.velocities[..., 1])
-            r_d = r_d + rewards.idle_motion_reward(speed, is_welding, claimable, cfg.idle_motion_penalty)
+            r_d = r_d + rewards.idle_motion_reward(speed, is_welding, claimable, cfg.idle_motion_penalty, matched)
         near_obstacle, near_robot = self.obstacle_hit, self.robot_hit
         if cfg.clearance_margin_m > 0.0:  # r_c with a safety margin; the hit flags above stay exact contacts
             margin = cfg.clearance_margin_m

@@ -51,6 +51,35 @@ def distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndar
     return np.where(welding | (nearest == np.inf), 0.0, -nearest)
 
 
+def matched_distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (4) with the arcs shared out: (r_d, matched), both (..., n).
+
+    A training variant of :func:`distance_reward` (task option ``distance_matching``). Free robots and
+    claimable arcs are paired closest pair first, each robot and arc at most once (the greedy
+    policy's rule); a matched robot is charged its distance to its own arc's start, and a free robot
+    left without one gets 0 and counts as idle. With the plain reading every free robot is drawn to
+    the nearest claimable start, so when fewer arcs than free robots are left they race for the same
+    one, and the loser runs into the winner as it captures.
+    """
+    shape = welding.shape
+    n, m = d_start.shape[-2:]
+    d = np.where(~welding[..., :, None] & claimable[..., None, :], d_start, np.inf).reshape(-1, n, m)
+    reward, matched = np.zeros(d.shape[:2]), np.zeros(d.shape[:2], bool)
+    cells = np.arange(len(d))
+    for _ in range(min(n, m)):
+        k = d.reshape(len(d), -1).argmin(axis=1)
+        robot, arc = np.divmod(k, m)
+        best = d[cells, robot, arc]
+        ok = np.isfinite(best)
+        if not ok.any():
+            break
+        c, robot, arc = cells[ok], robot[ok], arc[ok]
+        reward[c, robot], matched[c, robot] = -best[ok], True
+        d[c, robot, :] = np.inf
+        d[c, :, arc] = np.inf
+    return reward.reshape(shape), matched.reshape(shape)
+
+
 def potential_shaping(potential_next: np.ndarray, potential: np.ndarray, gamma: float) -> np.ndarray:
     """γΦ(s') - Φ(s): potential-based shaping (Ng, Harada & Russell 1999), elementwise.
 
@@ -62,17 +91,19 @@ def potential_shaping(potential_next: np.ndarray, potential: np.ndarray, gamma: 
     return gamma * potential_next - potential
 
 
-def idle_motion_reward(speed: np.ndarray, welding: np.ndarray, claimable: np.ndarray, penalty: float) -> np.ndarray:
+def idle_motion_reward(speed: np.ndarray, welding: np.ndarray, claimable: np.ndarray, penalty: float,
+                       matched: np.ndarray | None = None) -> np.ndarray:
     """Optional extension of eq. (4): -penalty * speed for a free robot once no arc is claimable.
 
     Our reading of r_d gives such an idle robot 0 whatever it does, so a
     learned idle robot coasts about the cell (nothing damps it) and the
     paths are far from the paper's "near-shortest". speed (..., n) is in m/s;
     returns (..., n) <= 0, zeros in a cell while an arc is claimable or when penalty is 0.
+    With ``matched`` (:func:`matched_distance_reward`) a free robot without an arc of its own is idle too.
     """
     if penalty == 0.0:
         return np.zeros(welding.shape)
-    idle = ~welding & ~claimable.any(axis=-1, keepdims=True)
+    idle = ~welding & (~claimable.any(axis=-1, keepdims=True) if matched is None else ~matched)
     return np.where(idle, -penalty * speed, 0.0)
 
 
