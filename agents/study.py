@@ -399,9 +399,13 @@ def config_conflicts(spec: StudyRun) -> list[str]:
 
 
 def read_judged(run_dir: str | os.PathLike) -> dict[str, Any] | None:
-    """``RUN/judge.json`` of a finished run, else None."""
+    """``RUN/judge.json`` of a finished run, else None; its ``run`` is the folder it lies in now (runs are moved)."""
     path = Path(run_dir) / JUDGE_NAME
-    return json.loads(path.read_text()) if path.is_file() else None
+    if not path.is_file():
+        return None
+    judged = json.loads(path.read_text())
+    judged["run"] = str(Path(run_dir))  # judge.json records where the run was trained
+    return judged
 
 
 def _write_json(path: Path, data: Any) -> None:

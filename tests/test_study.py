@@ -146,6 +146,17 @@ def test_a_judged_run_is_not_trained_again(tiny_run, monkeypatch):
     assert run_study_run(spec) == judged == read_judged(spec.run_dir)
 
 
+def test_a_moved_run_is_read_where_it_lies(tiny_run, tmp_path):
+    import shutil
+
+    spec, judged = tiny_run
+    moved = tmp_path / "elsewhere" / spec.run_dir.name
+    shutil.copytree(spec.run_dir, moved)
+    again = read_judged(moved)
+    assert again["run"] == str(moved) and judged["run"] == str(spec.run_dir)
+    assert {k: v for k, v in again.items() if k != "run"} == {k: v for k, v in judged.items() if k != "run"}
+
+
 def test_without_training_an_untrained_run_is_missing(tmp_path):
     spec = StudyRun(part="seeds", name="paper", run_dir=tmp_path / "paper_seed0", scene="paper", weights="equal", seed=0,
                     preset="fast", greedy_makespan=None, train=False)
