@@ -284,9 +284,10 @@ FAST = dataclasses.replace(
 # and robot contacts of the final checkpoints went away (obstacle-free >= 98 % in every best and final)
 # and the final was solved in 7 of 10 seeds, against 5 of 10 with 0.05 (docs/results.md, "Seeds").
 # Its TD targets look 3 steps ahead (n-step returns, agents.nstep): an arc's approach (r_d, eq. 4) and
-# the start of its weld (r_w, eq. 3) reach the critic's value 3 steps sooner per update. Pilot (seeds 0,
-# 7, 8, 1, two runs at once): the three seeds whose final the one-step study failed (0 and 7 on makespan,
-# 109.2 and 108.1 against greedy's 104.7; 8 on robot contact) were solved best and final, at 91.5-101.4 steps.
+# the start of its weld (r_w, eq. 3) reach the critic's value 3 steps sooner per update. 10 seeds on paper:
+# final checkpoint solved in 7 as with one step, but the two seeds that missed greedy's makespan (0, 7:
+# 108.1-109.2 against 104.7) weld in 93.1 and 101.4; time to solve median 1.7 min (2.5), training 32.4 min
+# for the 10 runs (41.0). The failures are now robot contacts (docs/results.md, "n-step returns").
 MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.002, lr_decay_start=200,
                             noise_std_end=0.1, n_step=3)
 
