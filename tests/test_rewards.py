@@ -7,6 +7,7 @@ import pytest
 
 import weldcell
 from weldcell import rewards
+from weldcell.errors import OptionError
 from weldcell.welding import FREE
 
 
@@ -130,7 +131,7 @@ def test_matched_distance_shares_the_arcs_out_closest_pair_first():
 
 
 def test_distance_matching_option_reaches_the_task_reward():
-    env = weldcell.load("paper", distance_matching=True)
+    env = weldcell.load("paper", distance_matching="always")
     env.reset()
     # Robots 0 and 1 beside arc_1's start (-0.6, -0.35), robot 0 nearer; robot 2 far off.
     env.physics.set_robot_positions(np.array([[-0.6, -0.25], [-0.6, -0.2], [0.6, 0.6]]))
@@ -140,3 +141,29 @@ def test_distance_matching_option_reaches_the_task_reward():
     expected, _ = rewards.matched_distance_reward(d, np.zeros(3, bool), np.ones(4, bool))
     np.testing.assert_allclose(env.task.reward_terms["distance"], expected)
     assert expected[1] != -d[1].min()  # robot 1 is sent to another arc than its nearest
+
+
+def test_contested_matching_pairs_only_where_robots_outnumber_the_arcs():
+    d = np.array([[0.1, 0.5, 0.05],
+                  [0.2, 0.3, 0.9],
+                  [0.4, 0.6, 0.7]])
+    welding = np.array([False, False, True])
+    # Two free robots, two claimable arcs: not contested, the paper's nearest-arc r_d (both toward arc 0).
+    two = np.array([True, True, False])
+    r_d, has_arc = rewards.shaped_distance_reward(d, welding, two, "contested")
+    np.testing.assert_allclose(r_d, [-0.1, -0.2, 0.0])
+    np.testing.assert_array_equal(has_arc, [True, True, False])
+    # Two free robots, one claimable arc: contested, the nearer robot keeps it and the other is idle.
+    one = np.array([True, False, False])
+    r_d, has_arc = rewards.shaped_distance_reward(d, welding, one, "contested")
+    np.testing.assert_allclose(r_d, [-0.1, 0.0, 0.0])
+    np.testing.assert_array_equal(has_arc, [True, False, False])
+    # Side by side, each cell decides for itself; off is eq. (4) and no pairing.
+    r_d, _ = rewards.shaped_distance_reward(np.stack([d, d]), np.stack([welding, welding]), np.stack([two, one]), "contested")
+    np.testing.assert_allclose(r_d, [[-0.1, -0.2, 0.0], [-0.1, 0.0, 0.0]])
+    r_d, has_arc = rewards.shaped_distance_reward(d, welding, one, "off")
+    np.testing.assert_allclose(r_d, [-0.1, -0.2, 0.0])
+    assert has_arc is None
+    assert weldcell.load("paper", distance_matching=True).task.config.distance_matching == "always"
+    with pytest.raises(OptionError, match="distance_matching='sometimes': choose one of off, always, contested"):
+        weldcell.load("paper", distance_matching="sometimes")

@@ -246,7 +246,7 @@ class WeldCells:
         self.proximity = self.observer.proximity(self.positions, self.velocities)
         if self.config.distance_potential_gamma > 0.0:  # Φ(s_0) of eq. (4), for the first step's shaping
             args = (self.proximity.d_start, self.is_welding, welding.claimable(self.state))
-            start = rewards.matched_distance_reward(*args)[0] if self.config.distance_matching else rewards.distance_reward(*args)
+            start = rewards.shaped_distance_reward(*args, self.config.distance_matching)[0]
             self.potential = fresh(self.potential, 0.0)
             self.potential[cells] = start[cells]
         self._clock = time.perf_counter()
@@ -414,11 +414,8 @@ class WeldCells:
         if self._weld_changed or self._claimable is None:  # r_w and the claimable arcs change only with an event
             self._r_w, self._claimable = rewards.welding_reward(is_welding), welding.claimable(state)
         r_w, claimable = self._r_w, self._claimable
-        matched = None
-        if cfg.distance_matching:  # r_d to a robot's own arc of a greedy pairing: free robots do not race for one arc
-            r_d, matched = rewards.matched_distance_reward(prox.d_start, is_welding, claimable)
-        else:
-            r_d = rewards.distance_reward(prox.d_start, is_welding, claimable)
+        # Eq. (4); with distance_matching, r_d to a robot's own arc of a greedy pairing (no race for one arc).
+        r_d, matched = rewards.shaped_distance_reward(prox.d_start, is_welding, claimable, cfg.distance_matching)
         if cfg.distance_potential_gamma > 0.0:  # r_d as potential-based shaping: γΦ(s') - Φ(s), Φ = eq. (4)
             r_d, self.potential = rewards.potential_shaping(r_d, self.potential, cfg.distance_potential_gamma), r_d
         if cfg.idle_motion_penalty > 0.0:

@@ -50,10 +50,11 @@ class TaskConfig:
     γ in (0, 1] pays it as potential-based shaping instead, γΦ(s') - Φ(s) (Ng et al. 1999), which leaves the best
     policy of the welding and collision rewards unchanged: a robot no longer gains by waiting outside its capture
     disc until the others have claimed the remaining arcs. Set γ to the learner's discount; a training option."""
-    distance_matching: bool = False
-    """False is the paper's r_d (eq. 4): every free robot is charged its distance to the nearest claimable start. True
-    pairs free robots and claimable arcs closest pair first, each once (greedy's rule): a robot is charged its distance
-    to its own arc, and one left without an arc is idle (0, or idle_motion_penalty). A training option: with the
+    distance_matching: str = "off"
+    """off is the paper's r_d (eq. 4): every free robot is charged its distance to the nearest claimable start.
+    always pairs free robots and claimable arcs closest pair first, each once (greedy's rule): a robot is charged its
+    distance to its own arc, and one left without an arc is idle (0, or idle_motion_penalty). contested pairs them only
+    in a cell with more free robots than claimable arcs (True/False read as always/off). A training option: with the
     paper's reading, free robots race for the last arc and the loser runs into the winner as it captures."""
     velocity_limit_mps: float = 1.0
     """Per-axis speed limit of eq. (1)."""
@@ -94,7 +95,11 @@ class TaskConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise OptionError(f"{name}={_plain(value)}: must be a number >= 0")
-        for name in ("robot_collision_penalty", "team_reward", "distance_matching"):
+        if isinstance(self.distance_matching, (bool, np.bool_)):  # the option's first form, in run folders of 2026-12-15
+            self.distance_matching = "always" if self.distance_matching else "off"
+        if self.distance_matching not in rewards.DISTANCE_MATCHING:
+            raise OptionError(f"distance_matching={_plain(self.distance_matching)}: choose one of {', '.join(rewards.DISTANCE_MATCHING)}")
+        for name in ("robot_collision_penalty", "team_reward"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OptionError(f"{name}={_plain(getattr(self, name))}: must be True or False")
         if not isinstance(self.time_limit_steps, int) or self.time_limit_steps < 1:

@@ -51,6 +51,28 @@ def distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndar
     return np.where(welding | (nearest == np.inf), 0.0, -nearest)
 
 
+DISTANCE_MATCHING = ("off", "always", "contested")
+"""Values of the task option ``distance_matching``: where r_d pairs free robots with arcs (:func:`shaped_distance_reward`)."""
+
+
+def shaped_distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndarray, matching: str = "off"
+                           ) -> tuple[np.ndarray, np.ndarray | None]:
+    """(r_d, robots that have an arc to go to) under the ``distance_matching`` option; (eq. 4, None) when off.
+
+    ``contested`` pairs (:func:`matched_distance_reward`) only in cells with more free robots than claimable
+    arcs, where the plain reading sends several robots to one arc; elsewhere r_d is eq. (4) as read.
+    """
+    plain = distance_reward(d_start, welding, claimable)
+    if matching == "off":
+        return plain, None
+    paired, matched = matched_distance_reward(d_start, welding, claimable)
+    if matching == "always":
+        return paired, matched
+    contested = ((~welding).sum(axis=-1) > claimable.sum(axis=-1))[..., None]
+    has_arc = np.where(contested, matched, ~welding & claimable.any(axis=-1, keepdims=True))
+    return np.where(contested, paired, plain), has_arc
+
+
 def matched_distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (4) with the arcs shared out: (r_d, matched), both (..., n).
 
