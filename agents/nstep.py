@@ -37,11 +37,6 @@ class NStepWindow:
         self.n, self.gamma = int(n), float(gamma)
         self._pending: list[deque] = [deque() for _ in range(cells)]
 
-    def reset(self) -> None:
-        """Forget every pending step (a new round of episodes, or one rolled back)."""
-        for queue in self._pending:
-            queue.clear()
-
     def pending(self, cell: int) -> int:
         """Steps of ``cell`` held back, waiting for their n-th successor or the episode's end."""
         return len(self._pending[cell])
