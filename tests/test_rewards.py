@@ -106,12 +106,17 @@ def test_idle_motion_penalty_only_once_no_arc_is_claimable():
     np.testing.assert_array_equal(rewards.idle_motion_reward(speed, welding, np.array([False, False]), 0.0), [0, 0, 0])
 
 
+# Robot-to-arc-start distances (3 robots x 3 arcs) for the pairing tests: robots 0 and 1 both have arc 0
+# nearest (0.1 and 0.2 m); robot 2 welds.
+RACE_D = np.array([[0.1, 0.5, 0.05],
+                   [0.2, 0.3, 0.9],
+                   [0.4, 0.6, 0.7]])
+RACE_WELDING = np.array([False, False, True])
+
+
 def test_matched_distance_shares_the_arcs_out_closest_pair_first():
-    # Robots 0 and 1 both have arc 0 nearest (0.1 and 0.2 m); robot 2 welds. Arcs 0 and 1 are claimable, arc 2 is not.
-    d = np.array([[0.1, 0.5, 0.05],
-                  [0.2, 0.3, 0.9],
-                  [0.4, 0.6, 0.7]])
-    welding = np.array([False, False, True])
+    # Arcs 0 and 1 are claimable, arc 2 is not.
+    d, welding = RACE_D, RACE_WELDING
     claimable = np.array([True, True, False])
     np.testing.assert_allclose(rewards.distance_reward(d, welding, claimable), [-0.1, -0.2, 0.0])  # both drawn to arc 0
     r_d, matched = rewards.matched_distance_reward(d, welding, claimable)
@@ -144,10 +149,7 @@ def test_distance_matching_option_reaches_the_task_reward():
 
 
 def test_contested_matching_pairs_only_where_robots_outnumber_the_arcs():
-    d = np.array([[0.1, 0.5, 0.05],
-                  [0.2, 0.3, 0.9],
-                  [0.4, 0.6, 0.7]])
-    welding = np.array([False, False, True])
+    d, welding = RACE_D, RACE_WELDING
     # Two free robots, two claimable arcs: not contested, the paper's nearest-arc r_d (both toward arc 0).
     two = np.array([True, True, False])
     r_d, has_arc = rewards.shaped_distance_reward(d, welding, two, "contested")

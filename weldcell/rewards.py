@@ -62,15 +62,14 @@ def shaped_distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: 
     ``contested`` pairs (:func:`matched_distance_reward`) only in cells with more free robots than claimable
     arcs, where the plain reading sends several robots to one arc; elsewhere r_d is eq. (4) as read.
     """
-    plain = distance_reward(d_start, welding, claimable)
     if matching == "off":
-        return plain, None
+        return distance_reward(d_start, welding, claimable), None
     paired, matched = matched_distance_reward(d_start, welding, claimable)
     if matching == "always":
         return paired, matched
     contested = ((~welding).sum(axis=-1) > claimable.sum(axis=-1))[..., None]
     has_arc = np.where(contested, matched, ~welding & claimable.any(axis=-1, keepdims=True))
-    return np.where(contested, paired, plain), has_arc
+    return np.where(contested, paired, distance_reward(d_start, welding, claimable)), has_arc
 
 
 def matched_distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -175,10 +174,8 @@ def near_welder(d_neighbour: np.ndarray, contact_distance: np.ndarray, welding: 
     from farther away teaches it not to stop on a neighbour's seam. ``d_neighbour`` and
     ``contact_distance`` (..., n, n-1) are per neighbour slot ``others[i]``; ``welding`` (..., n).
     """
-    if d_neighbour.shape[-1] == 0:
-        return np.zeros(welding.shape, bool)
-    close = touching(d_neighbour, contact_distance, margin) & welding[..., others]
-    return ~welding & np.logical_or.reduce(close, axis=-1)
+    to_welders = np.where(welding[..., others], d_neighbour, np.inf)  # a neighbour that is free never counts
+    return ~welding & any_contact(to_welders, contact_distance, margin)
 
 
 def other_robots(n: int) -> np.ndarray:
