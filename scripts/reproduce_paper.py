@@ -676,10 +676,50 @@ def section_figures(out: Path, docs: Path) -> list[str]:
     return lines
 
 
+def has_runs(out: Path, docs: Path, part: str) -> bool:
+    """Whether --out holds what the part's section is written from (judged runs; for figures, drawn figures)."""
+    if part == "figures":
+        record = read_json(out / "figures" / "part.json", {})
+        return any((docs / "figures" / f["file"]).is_file() for f in record.get("figures", []))
+    return bool(judged_runs(out, part))
+
+
+def generated_sections(text: str) -> dict[str, list[str]]:
+    """The sections of results.md's generated block, by their ``### `` heading line ({} when there is no block)."""
+    if BEGIN not in text or END not in text:
+        return {}
+    block = text.split(BEGIN, 1)[1].split(END, 1)[0]
+    sections: dict[str, list[str]] = {}
+    heading = None
+    for line in block.split("\n"):
+        if line.startswith("### "):
+            heading = line
+            sections[heading] = []
+        if heading is not None:
+            sections[heading].append(line)
+    return sections
+
+
 def write_results(args, refs: References) -> Path:
-    """Rewrite the generated block of --docs/results.md from every judged run under --out; keep the rest of the file."""
+    """Rewrite the generated block of --docs/results.md from every judged run under --out; keep the rest of the file.
+
+    A part with no runs under --out keeps the section an earlier generation wrote, so tables from runs that
+    are not on this machine (runs/ is not in git) are not lost by regenerating another part."""
     if judged_runs(args.out, "seeds"):
         plot_seed_curves(args.out, args.docs)
+    path = args.docs / "results.md"
+    text = path.read_text() if path.exists() else "# Results\n\n" + BEGIN + "\n" + END + "\n"
+    earlier = generated_sections(text)
+    writers = {"seeds": lambda: section_seeds(args.out, refs), "weights": lambda: section_weights(args.out, refs),
+               "layouts": lambda: section_layouts(args.out, refs), "figures": lambda: section_figures(args.out, args.docs)}
+    sections: list[str] = []
+    kept: list[str] = []
+    for part in PARTS:
+        lines = writers[part]()
+        if not has_runs(args.out, args.docs, part) and lines[0] in earlier:
+            lines = earlier[lines[0]]
+            kept.append(part)
+        sections += lines
     lines = [
         BEGIN,
         "",
@@ -688,17 +728,13 @@ def write_results(args, refs: References) -> Path:
         "seeds 0..99 (training selected on seeds from 1,000,000 up). *Solved*: completion >= 98 %, obstacle-free >= 98 %, "
         "robot contact <= 2 % and a mean makespan no worse than greedy's on the same episodes (`agents/study.py`). "
         "*Time to solve*: training wall-clock until the first evaluated policy that is solved when judged so; "
-        "*min success after*: the lowest success rate of the policies judged after it (target >= 90 %).",
+        "*min success after*: the lowest success rate of the policies judged after it (target >= 90 %)."
+        + (f" Kept from an earlier generation, as {shown(args.out)} has no runs for them: {', '.join(kept)}." if kept else ""),
         "",
-        *section_seeds(args.out, refs),
-        *section_weights(args.out, refs),
-        *section_layouts(args.out, refs),
-        *section_figures(args.out, args.docs),
+        *sections,
         END,
     ]
     generated = "\n".join(lines)
-    path = args.docs / "results.md"
-    text = path.read_text() if path.exists() else "# Results\n\n" + BEGIN + "\n" + END + "\n"
     if BEGIN in text and END in text:
         head, rest = text.split(BEGIN, 1)
         _, tail = rest.split(END, 1)

@@ -29,3 +29,23 @@ def test_references_of_a_copied_cell_are_found_by_its_file_name(tmp_path):
     assert refs.find("/tmp/elsewhere/layouts/scenes/gen1_2r4a0o.xml", "weld") is None  # other weights: not cached
     assert refs.find("/tmp/elsewhere/layouts/scenes/gen2_2r5a2o.xml", "equal") is None
     assert refs.find("paper", "equal") == {"greedy": {"makespan_steps_mean": 104.7}}
+
+
+def test_regenerating_keeps_the_sections_of_parts_with_no_runs_here(tmp_path):
+    module = _module()
+    docs, out = tmp_path / "docs", tmp_path / "runs"
+    docs.mkdir()
+    weights = ["### Weights: the four weight sets of eq. (2) on `paper` and `paper_b`, each trained on its own layout", "",
+               "| weights | layout |", "|---|---|", "| equal (1,1,1) | paper |", ""]
+    (docs / "results.md").write_text("# Results\n\nOur text.\n\n" + "\n".join([module.BEGIN, "", "old intro", "", *weights, module.END])
+                                     + "\n\nMore of our text.\n")
+    args = type("Args", (), {"out": out, "docs": docs})()
+    module.write_results(args, module.References(out))
+    text = (docs / "results.md").read_text()
+    assert text.startswith("# Results\n\nOur text.\n") and text.endswith("More of our text.\n")
+    assert "\n".join(weights) in text  # no weights runs under out: the earlier table stays
+    assert "Kept from an earlier generation" in text and "weights" in text.split("Kept from an earlier generation")[1].split("\n")[0]
+    assert "old intro" not in text
+    # Parts that never had a section say how to run them.
+    assert "Not run yet: `.venv/bin/python scripts/reproduce_paper.py --part seeds" in text
+    assert "Not run yet: `.venv/bin/python scripts/reproduce_paper.py --part layouts" in text
