@@ -169,3 +169,43 @@ def test_contested_matching_pairs_only_where_robots_outnumber_the_arcs():
     assert weldcell.load("paper", distance_matching=True).task.config.distance_matching == "always"
     with pytest.raises(OptionError, match="distance_matching='sometimes': choose one of off, always, contested"):
         weldcell.load("paper", distance_matching="sometimes")
+
+
+def test_on_active_seam_charges_a_free_robot_on_the_rest_of_a_welders_seam():
+    radii = np.array([0.01, 0.01, 0.02])
+    # Robot 0 welds from (0, 0) toward (1, 0); contact with robot 1 at 0.02 m, with robot 2 at 0.03 m.
+    welding = np.array([True, False, False])
+    ends = np.array([[1.0, 0.0], [9.0, 9.0], [9.0, 9.0]])  # a free robot's seam end is never read
+    cases = [  # (robot 1, robot 2) positions -> flags of robots 1 and 2
+        (([0.5, 0.015], [0.5, 0.5]), [True, False]),    # robot 1 0.015 m beside the seam ahead: in the welder's way
+        (([0.5, 0.025], [1.0, 0.029]), [False, True]),  # robot 1 just clear; robot 2 0.029 m from the arc's end
+        (([-0.025, 0.0], [1.031, 0.0]), [False, False]),  # behind the welder (welded part), beyond the end
+    ]
+    for (p1, p2), expected in cases:
+        positions = np.array([[0.0, 0.0], p1, p2])
+        flags = rewards.on_active_seam(positions, radii, welding, ends)
+        np.testing.assert_array_equal(flags, [False, *expected], err_msg=str((p1, p2)))
+    # The margin widens the reach: robot 1 at 0.025 m is charged with a margin of 0.01 m.
+    positions = np.array([[0.0, 0.0], [0.5, 0.025], [0.5, 0.5]])
+    np.testing.assert_array_equal(rewards.on_active_seam(positions, radii, welding, ends, 0.01), [False, True, False])
+    # No welder, nothing to keep off; B cells side by side decide each for itself.
+    np.testing.assert_array_equal(rewards.on_active_seam(positions, radii, np.zeros(3, bool), ends), [False] * 3)
+    both = rewards.on_active_seam(np.stack([positions] * 2), np.stack([radii] * 2), np.stack([welding, ~welding]), np.stack([ends] * 2))
+    assert both.shape == (2, 3) and not both[0, 0]
+
+
+def test_keep_off_seams_reaches_r_c_and_leaves_the_contact_flags():
+    # Robot 1 captures arc_1 at its start (-0.6, -0.35) and welds toward its end (-0.6, 0.0).
+    for keep_off, expected in ((False, 0.0), (True, -1.0)):
+        env = weldcell.load("paper", keep_off_seams=keep_off)
+        env.reset()
+        env.physics.set_robot_positions(np.array([[-0.6, -0.35]]), [1])
+        env.task.after_step(env.physics)
+        assert env.task.state.robot_arc[1] == 0
+        env.physics.set_robot_positions(np.array([[-0.6, -0.1]]), [0])  # on the seam, 0.2 m ahead of the welder
+        env.task.after_step(env.physics)
+        assert env.task.reward_terms["collision"][0] == expected, keep_off
+        assert env.task.reward_terms["collision"][1] == 0.0  # the welder is never charged for it
+        assert not env.task.robot_hit[:2].any()  # the reported flags are exact contacts
+    with pytest.raises(OptionError, match="keep_off_seams"):
+        weldcell.load("paper", keep_off_seams="yes")

@@ -429,6 +429,11 @@ class WeldCells:
         if cfg.welder_clearance_margin_m > 0.0:  # a free robot keeps clear of welders, which cannot steer
             near_robot = near_robot | rewards.near_welder(prox.d_neighbour, self._robot_contact, is_welding, self.others,
                                                           cfg.welder_clearance_margin_m)
+        if cfg.keep_off_seams and self._any_welding:  # nor stands on the rest of a seam being welded
+            arc = np.maximum(state.robot_arc, 0)
+            seam_ends = np.take_along_axis(g.ends, arc[..., None], axis=1)  # (B, n, 2); a free robot's is ignored
+            near_robot = near_robot | rewards.on_active_seam(positions, self.robot_radii, is_welding, seam_ends,
+                                                             cfg.clearance_margin_m)
         r_c = rewards.collision_reward(near_obstacle, near_robot, cfg.robot_collision_penalty)
         if cfg.collision_penalty_scale != 1.0:
             r_c = cfg.collision_penalty_scale * r_c

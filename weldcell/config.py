@@ -40,6 +40,11 @@ class TaskConfig:
     """r_c's robot term (eq. 5) of a free robot already fires this close to a welding one (||p_i - p_j|| <= D_i + D_j +
     margin); 0 adds nothing to clearance_margin_m. A training option: a welder cannot steer, so only the free robot can
     make room. The collision flags in ``info`` and every reported metric use the exact contact test."""
+    keep_off_seams: bool = False
+    """r_c's robot term (eq. 5) of a free robot also fires while it is within contact distance (+ clearance_margin_m)
+    of the rest of a seam being welded, from the welder to the arc's end; False is the paper. A training option: a
+    welder cannot steer, so a robot standing on its seam is a contact to come, and the welder's path is known. The
+    collision flags in ``info`` and every reported metric use the exact contact test."""
     collision_penalty_scale: float = 1.0
     """r_c (eq. 5) is multiplied by this; 1 is the paper. A training option: contact is what a solved policy must
     avoid, and eq. (5)'s -1 per step is small beside an episode's return (about +120 on paper)."""
@@ -99,7 +104,7 @@ class TaskConfig:
             self.distance_matching = "always" if self.distance_matching else "off"
         if self.distance_matching not in rewards.DISTANCE_MATCHING:
             raise OptionError(f"distance_matching={_plain(self.distance_matching)}: choose one of {', '.join(rewards.DISTANCE_MATCHING)}")
-        for name in ("robot_collision_penalty", "team_reward"):
+        for name in ("robot_collision_penalty", "keep_off_seams", "team_reward"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise OptionError(f"{name}={_plain(getattr(self, name))}: must be True or False")
         if not isinstance(self.time_limit_steps, int) or self.time_limit_steps < 1:

@@ -178,6 +178,28 @@ def near_welder(d_neighbour: np.ndarray, contact_distance: np.ndarray, welding: 
     return ~welding & any_contact(to_welders, contact_distance, margin)
 
 
+def on_active_seam(positions: np.ndarray, robot_radii: np.ndarray, welding: np.ndarray, seam_ends: np.ndarray,
+                   margin: float = 0.0) -> np.ndarray:
+    """(..., n) bool: robot i is free and within D_i + D_j + margin of the rest of the seam robot j is welding.
+
+    A training extension of eq. (5)'s robot term (task option ``keep_off_seams``). A welder rides its seam
+    from where it is now (``positions[..., j, :]``) to the arc's end (``seam_ends[..., j, :]``) and cannot
+    steer, so a free robot anywhere on that stretch is a contact to come; only the free robot can prevent
+    it. ``positions`` and ``seam_ends`` (..., n, 2) (a free robot's seam end is ignored), ``robot_radii``
+    and ``welding`` (..., n).
+    """
+    start = positions[..., None, :, :]  # (..., 1, n, 2): welder j's seam, from it to its end
+    along = seam_ends[..., None, :, :] - start
+    offset = positions[..., :, None, :] - start  # (..., n, n, 2): robot i against welder j
+    length2 = np.maximum(np.sum(along * along, axis=-1), 1e-12)
+    t = np.clip(np.sum(offset * along, axis=-1) / length2, 0.0, 1.0)
+    gap = offset - t[..., None] * along
+    distance = np.hypot(gap[..., 0], gap[..., 1])
+    reach = robot_radii[..., :, None] + robot_radii[..., None, :]
+    pairs = ~welding[..., :, None] & welding[..., None, :]  # free i, welding j (never i itself)
+    return np.any(pairs & touching(distance, reach, margin), axis=-1)
+
+
 def other_robots(n: int) -> np.ndarray:
     """(n, n-1): for each robot, the indices of all the others in order (neighbour slots)."""
     return np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64).reshape(n, n - 1)
