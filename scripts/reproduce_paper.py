@@ -513,6 +513,13 @@ def part_figures(args) -> None:
 # --- docs/results.md -------------------------------------------------------------------------
 
 
+def variant_flags(run: dict) -> str:
+    """The --set and --train-task flags a judged run was trained with ("" for the preset as it is)."""
+    flags = [f"--set {k}={','.join(map(str, v)) if isinstance(v, list) else json.dumps(v)}" for k, v in sorted(run.get("train_overrides", {}).items())]
+    flags += [f"--train-task {k}={json.dumps(v)}" for k, v in sorted(run.get("train_task", {}).items())]
+    return " ".join(flags)
+
+
 def session_line(out: Path, part: str, runs: list[dict]) -> str:
     """Where, when and how long a part ran, from --out/<part>/part.json and its runs."""
     record = read_json(out / part / "part.json", {"sessions": []})
@@ -529,6 +536,9 @@ def session_line(out: Path, part: str, runs: list[dict]) -> str:
         line += (f"; training {minutes(sum(r['train_wall_s'] for r in runs))} min and judging "
                  f"{minutes(sum(r['judge_wall_s'] for r in runs))} min summed over the {len(runs)} runs")
     line += "."
+    variants = sorted({variant_flags(r) for r in runs} - {""})
+    if variants:  # a variant study must not read as the preset's
+        line += " Over the preset: " + "; ".join(f"`{v}`" for v in variants) + "."
     if requested and len(runs) < len(requested):
         done = {f"{part}/{Path(r['run']).name}" for r in runs}
         line += f" Judged {len(runs)} of the {len(requested)} runs asked for; missing: {', '.join(x for x in requested if x not in done)}."

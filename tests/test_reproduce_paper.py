@@ -49,3 +49,16 @@ def test_regenerating_keeps_the_sections_of_parts_with_no_runs_here(tmp_path):
     # Parts that never had a section say how to run them.
     assert "Not run yet: `.venv/bin/python scripts/reproduce_paper.py --part seeds" in text
     assert "Not run yet: `.venv/bin/python scripts/reproduce_paper.py --part layouts" in text
+
+
+def test_a_variant_study_names_its_flags_in_its_session_line(tmp_path):
+    module = _module()
+    (tmp_path / "seeds").mkdir()
+    (tmp_path / "seeds" / "part.json").write_text(json.dumps({"sessions": [
+        {"date": "2026-12-21T15:00", "wall_s": 600.0, "jobs": 2, "machine": "AMD EPYC, 2 cores"}]}))
+    run = {"run": "seeds/equal_paper_seed0", "train_wall_s": 300.0, "judge_wall_s": 60.0,
+           "train_overrides": {"lr_decay_start": 200}, "train_task": {"collision_penalty_scale": 2, "keep_off_seams": True}}
+    line = module.session_line(tmp_path, "seeds", [run])
+    assert "Over the preset: `--set lr_decay_start=200 --train-task collision_penalty_scale=2 --train-task keep_off_seams=true`." in line
+    plain = module.session_line(tmp_path, "seeds", [{**run, "train_overrides": {}, "train_task": {}}])
+    assert "Over the preset" not in plain
