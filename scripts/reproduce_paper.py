@@ -728,6 +728,9 @@ def write_results(args, refs: References) -> Path:
         lines = writers[part]()
         if not has_runs(args.out, args.docs, part) and lines[0] in earlier:
             lines = earlier[lines[0]]
+            while lines and not lines[-1]:
+                lines = lines[:-1]
+            lines = [*lines, ""]  # as a writer ends its section: one blank line
             kept.append(part)
         sections += lines
     lines = [
