@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from weldcell.geometry import pairwise_distances  # noqa: F401  (rewards.pairwise_distances: d(i, j, t) of eq. 4)
+from weldcell.welding import path_distances
 
 WEIGHT_PRESETS: dict[str, tuple[float, float, float]] = {
     "equal": (1.0, 1.0, 1.0),
@@ -188,13 +189,8 @@ def on_active_seam(positions: np.ndarray, robot_radii: np.ndarray, welding: np.n
     it. ``positions`` and ``seam_ends`` (..., n, 2) (a free robot's seam end is ignored), ``robot_radii``
     and ``welding`` (..., n).
     """
-    start = positions[..., None, :, :]  # (..., 1, n, 2): welder j's seam, from it to its end
-    along = seam_ends[..., None, :, :] - start
-    offset = positions[..., :, None, :] - start  # (..., n, n, 2): robot i against welder j
-    length2 = np.maximum(np.sum(along * along, axis=-1), 1e-12)
-    t = np.clip(np.sum(offset * along, axis=-1) / length2, 0.0, 1.0)
-    gap = offset - t[..., None] * along
-    distance = np.hypot(gap[..., 0], gap[..., 1])
+    seams = np.stack((positions, seam_ends), axis=-2)  # (..., n, 2, 2): welder j's seam as a two-point path
+    distance = path_distances(seams[..., None, :, :, :], positions[..., :, None, :])  # (..., n, n): robot i, seam j
     reach = robot_radii[..., :, None] + robot_radii[..., None, :]
     pairs = ~welding[..., :, None] & welding[..., None, :]  # free i, welding j (never i itself)
     return np.any(pairs & touching(distance, reach, margin), axis=-1)
