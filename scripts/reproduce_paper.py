@@ -695,7 +695,9 @@ def has_runs(out: Path, docs: Path, part: str) -> bool:
 
 
 def generated_sections(text: str) -> dict[str, list[str]]:
-    """The sections of results.md's generated block, by their ``### `` heading line ({} when there is no block)."""
+    """The sections of results.md's generated block, by their ``### `` heading line ({} when there is no block).
+
+    Each ends with one blank line, as a section writer ends its own."""
     if BEGIN not in text or END not in text:
         return {}
     block = text.split(BEGIN, 1)[1].split(END, 1)[0]
@@ -707,7 +709,7 @@ def generated_sections(text: str) -> dict[str, list[str]]:
             sections[heading] = []
         if heading is not None:
             sections[heading].append(line)
-    return sections
+    return {heading: "\n".join(lines).rstrip("\n").split("\n") + [""] for heading, lines in sections.items()}
 
 
 def write_results(args, refs: References) -> Path:
@@ -728,9 +730,6 @@ def write_results(args, refs: References) -> Path:
         lines = writers[part]()
         if not has_runs(args.out, args.docs, part) and lines[0] in earlier:
             lines = earlier[lines[0]]
-            while lines and not lines[-1]:
-                lines = lines[:-1]
-            lines = [*lines, ""]  # as a writer ends its section: one blank line
             kept.append(part)
         sections += lines
     lines = [
