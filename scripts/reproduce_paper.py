@@ -68,7 +68,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from agents.config import DEFAULT_PRESET, PRESETS, TrainConfig, get_preset  # noqa: E402
+from agents.config import DEFAULT_PRESET, PRESETS, TRAIN_TASK_OVERRIDES, TrainConfig, get_preset  # noqa: E402
 from agents.study import (  # noqa: E402
     JUDGE_EPISODES, JUDGE_START_JITTER_M, RunInterrupted, StudyRun, config_conflicts, describe_failures, judge_env,
     read_eval_rows, read_judged, reference_metrics, run_study_run,
@@ -514,9 +514,18 @@ def part_figures(args) -> None:
 
 
 def variant_flags(run: dict) -> str:
-    """The --set and --train-task flags a judged run was trained with ("" for the preset as it is)."""
-    flags = [f"--set {k}={','.join(map(str, v)) if isinstance(v, list) else json.dumps(v)}" for k, v in sorted(run.get("train_overrides", {}).items())]
-    flags += [f"--train-task {k}={json.dumps(v)}" for k, v in sorted(run.get("train_task", {}).items())]
+    """The --set and --train-task flags a judged run was trained with that differ from its preset as it is now ("" for none).
+
+    A flag that gives the preset's own value is left out: runs of a variant that was later made the
+    preset (its figures are the preset's evidence) read as the preset's.
+    """
+    preset = run.get("preset", DEFAULT_PRESET)
+    config, train_task = dataclasses.asdict(get_preset(preset)), TRAIN_TASK_OVERRIDES[preset]
+    flags = [f"--set {k}={','.join(map(str, v)) if isinstance(v, list) else json.dumps(v)}"
+             for k, v in sorted(run.get("train_overrides", {}).items())
+             if k not in config or (list(config[k]) if isinstance(config[k], tuple) else config[k]) != v]
+    flags += [f"--train-task {k}={json.dumps(v)}" for k, v in sorted(run.get("train_task", {}).items())
+              if k not in train_task or train_task[k] != v]
     return " ".join(flags)
 
 

@@ -57,8 +57,16 @@ def test_a_variant_study_names_its_flags_in_its_session_line(tmp_path):
     (tmp_path / "seeds" / "part.json").write_text(json.dumps({"sessions": [
         {"date": "2026-12-21T15:00", "wall_s": 600.0, "jobs": 2, "machine": "AMD EPYC, 2 cores"}]}))
     run = {"run": "seeds/equal_paper_seed0", "train_wall_s": 300.0, "judge_wall_s": 60.0,
-           "train_overrides": {"lr_decay_start": 200}, "train_task": {"collision_penalty_scale": 2, "keep_off_seams": True}}
+           "train_overrides": {"lr_decay_start": 150}, "train_task": {"collision_penalty_scale": 3, "clearance_margin_m": 0.05}}
     line = module.session_line(tmp_path, "seeds", [run])
-    assert "Over the preset: `--set lr_decay_start=200 --train-task collision_penalty_scale=2 --train-task keep_off_seams=true`." in line
+    assert "Over the preset: `--set lr_decay_start=150 --train-task clearance_margin_m=0.05 --train-task collision_penalty_scale=3`." in line
     plain = module.session_line(tmp_path, "seeds", [{**run, "train_overrides": {}, "train_task": {}}])
     assert "Over the preset" not in plain
+    # Flags that give the preset's own values (a variant later made the preset) are not a variant.
+    from agents.config import DEFAULT_PRESET, TRAIN_TASK_OVERRIDES, get_preset
+
+    own = {"preset": DEFAULT_PRESET, "train_overrides": {"lr_decay_start": get_preset(DEFAULT_PRESET).lr_decay_start},
+           "train_task": dict(TRAIN_TASK_OVERRIDES[DEFAULT_PRESET])}
+    assert "Over the preset" not in module.session_line(tmp_path, "seeds", [{**run, **own}])
+    mixed = {**own, "train_task": {**own["train_task"], "clearance_margin_m": 0.07}}
+    assert "Over the preset: `--train-task clearance_margin_m=0.07`." in module.session_line(tmp_path, "seeds", [{**run, **mixed}])
