@@ -319,6 +319,13 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # solved checkpoints 1.04-1.30x the planner's (1.36-1.81x without), final checkpoint solved in 5 of
     # 10 (4), any policy solved in 7 (6), median time to solve 6.1 min (9.8, on a busier machine).
     "idle_motion_penalty": 1.0,
+    # r_c (eq. 5) doubled, and a free robot standing on the rest of a seam being welded charged r_c's
+    # robot term as if it touched (the welder cannot steer round it). 10 seeds on paper, 400 episodes
+    # (AMD EPYC, 2026-12-21): final checkpoint solved in 8 of 10, every final obstacle- and contact-free
+    # (the 2 unsolved are 0.4 and 3.2 steps slower than greedy); r_c x 2 alone: final solved in 6, and
+    # in 7 of 10 without either (Intel Xeon); docs/results.md, "Doubling r_c in training".
+    "collision_penalty_scale": 2.0,
+    "keep_off_seams": True,
 })
 
 TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": MATD3_TRAIN_TASK}

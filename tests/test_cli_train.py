@@ -127,10 +127,11 @@ def test_the_preset_shapes_only_the_training_task_and_an_explicit_flag_wins(tmp_
     assert {k: config["train_task"][k] for k in TRAIN_TASK_OVERRIDES[DEFAULT_PRESET]} == dict(TRAIN_TASK_OVERRIDES[DEFAULT_PRESET])
     assert config["train_task"]["clearance_margin_m"] == 0.03
     run = tmp_path / "explicit"
-    flags = ("--task-clearance-margin-m", "0", "--task-start-jitter-m", "0.02")
+    flags = ("--task-clearance-margin-m", "0", "--task-start-jitter-m", "0.02", "--no-task-keep-off-seams")
     assert cli(capsys, "train", "--scene", str(scene), "--episodes", "1", "--out", str(run), *flags, *TINY)[0] == 0
     config = json.loads((run / "config.json").read_text())
     assert config["train_task"]["clearance_margin_m"] == 0.0  # the user's explicit 0 wins over the preset's 0.03
+    assert config["train_task"]["keep_off_seams"] is False  # and an explicit --no-... over the preset's True
     assert config["task"]["start_jitter_m"] == config["train_task"]["start_jitter_m"] == 0.02
     # A run folder from before train_task resumes on its task (no training-only options were recorded).
     del config["train_task"]
@@ -222,3 +223,11 @@ def test_pipeline_trains_evaluates_renders_and_plots(tmp_path, scene, capsys):
     assert "(" + str(out / "checkpoints" / "latest.pt") + "):" in stdout
     assert "Everything is in" in stdout
     assert (out / "rollout.mp4").is_file() or "video skipped" in stdout
+
+
+def test_the_preset_help_names_each_training_only_option_as_its_flag():
+    from weldcell.cli.train import _task_flag
+
+    assert _task_flag("clearance_margin_m", 0.03) == "--task-clearance-margin-m 0.03"
+    assert _task_flag("keep_off_seams", True) == "--task-keep-off-seams"  # a bool is a switch, not "1"
+    assert _task_flag("keep_off_seams", False) == "--no-task-keep-off-seams"

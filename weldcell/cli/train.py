@@ -53,6 +53,14 @@ from weldcell.plotting import scene_stem
 _ALGO_PRESETS = {"matd3": "matd3", "maddpg": "fast"}
 
 
+def _task_flag(name: str, value: object) -> str:
+    """A task option as the flag that sets it: ``--task-x 0.03``, or ``--task-x`` / ``--no-task-x`` for a bool."""
+    flag = name.replace("_", "-")
+    if isinstance(value, bool):
+        return f"--task-{flag}" if value else f"--no-task-{flag}"
+    return f"--task-{flag} {value:g}"
+
+
 def add_train_arguments(parser: argparse.ArgumentParser, default_out: str = "runs/<scene>_<preset>_seed<seed>_<time>") -> None:
     """The flags of ``train`` (also used by ``pipeline``): scene, preset, run folder, learner and task options."""
     from agents.config import DEFAULT_PRESET, PRESETS, TRAIN_TASK_OVERRIDES, TrainConfig
@@ -60,7 +68,7 @@ def add_train_arguments(parser: argparse.ArgumentParser, default_out: str = "run
     shaped: dict[str, list[str]] = {}  # the training-only task options -> the presets that set them
     for name, options in sorted(TRAIN_TASK_OVERRIDES.items()):
         if options:
-            shaped.setdefault(", ".join(f"--task-{k.replace('_', '-')} {v:g}" for k, v in options.items()), []).append(name)
+            shaped.setdefault(", ".join(_task_flag(k, v) for k, v in options.items()), []).append(name)
     parser.add_argument("--scene", default="paper", help="bundled scene name (paper, paper_b) or an MJCF file (default: paper)")
     parser.add_argument(
         "--preset",
