@@ -520,10 +520,9 @@ def variant_flags(run: dict) -> str:
     preset (its figures are the preset's evidence) read as the preset's.
     """
     preset = run.get("preset", DEFAULT_PRESET)
-    config, train_task = dataclasses.asdict(get_preset(preset)), TRAIN_TASK_OVERRIDES[preset]
+    config, train_task = get_preset(preset).to_dict(), TRAIN_TASK_OVERRIDES[preset]  # JSON-ready, as judge.json has them
     flags = [f"--set {k}={','.join(map(str, v)) if isinstance(v, list) else json.dumps(v)}"
-             for k, v in sorted(run.get("train_overrides", {}).items())
-             if k not in config or (list(config[k]) if isinstance(config[k], tuple) else config[k]) != v]
+             for k, v in sorted(run.get("train_overrides", {}).items()) if k not in config or config[k] != v]
     flags += [f"--train-task {k}={json.dumps(v)}" for k, v in sorted(run.get("train_task", {}).items())
               if k not in train_task or train_task[k] != v]
     return " ".join(flags)

@@ -55,10 +55,9 @@ _ALGO_PRESETS = {"matd3": "matd3", "maddpg": "fast"}
 
 def _task_flag(name: str, value: object) -> str:
     """A task option as the flag that sets it: ``--task-x 0.03``, or ``--task-x`` / ``--no-task-x`` for a bool."""
-    flag = name.replace("_", "-")
     if isinstance(value, bool):
-        return f"--task-{flag}" if value else f"--no-task-{flag}"
-    return f"--task-{flag} {value:g}"
+        return flag_name(name, "task-" if value else "no-task-")
+    return f"{flag_name(name, 'task-')} {value:g}"
 
 
 def add_train_arguments(parser: argparse.ArgumentParser, default_out: str = "runs/<scene>_<preset>_seed<seed>_<time>") -> None:
