@@ -18,7 +18,16 @@
 This package depends on ``weldcell``; ``weldcell`` never imports it.
 """
 
-from agents.config import PRESETS, TrainConfig, get_preset
-from agents.policy import MADDPGPolicy, load_policy
+import os
+
+# Before torch loads its OpenMP runtime (libgomp reads this once, when it is loaded): threads that
+# finish a parallel region sleep instead of spinning for the next. Spinning may win up to a third at
+# batch 128 on an idle machine and loses several-fold when other processes share the cores: a 2-thread
+# training beside three others on 2 cores trained 3.3x faster passive (docs/learner.md, "Throughput",
+# threads under load). A value the user set is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from agents.config import PRESETS, TrainConfig, get_preset  # noqa: E402  (after the environment variable above)
+from agents.policy import MADDPGPolicy, load_policy  # noqa: E402
 
 __all__ = ["PRESETS", "TrainConfig", "get_preset", "MADDPGPolicy", "load_policy"]

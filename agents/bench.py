@@ -18,6 +18,7 @@ on the same machine.
 from __future__ import annotations
 
 import dataclasses
+import os
 import tempfile
 import time
 from collections.abc import Callable
@@ -106,7 +107,7 @@ def learner_bench(
     env = weldcell.parallel_env(scene)
     n, obs_dim = len(env.possible_agents), int(env.observation_space(env.possible_agents[0]).shape[0])
     env.close()
-    out(f"machine: {machine_line()}; torch {torch.__version__}")
+    out(f"machine: {machine_line()}; torch {torch.__version__}, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}")
     out(f"scene {scene}: {n} robots, obs_dim {obs_dim}; preset {preset} ({config.algo})")
     out("threads  batch  updates/s  GFLOP/update  bmm GFLOP/s  time / arithmetic floor")
     for threads in torch_threads:

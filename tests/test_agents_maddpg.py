@@ -294,6 +294,21 @@ def test_torch_threads_zero_is_one_per_usable_core(monkeypatch):
         dataclasses.replace(PAPER, torch_threads=-1)
 
 
+def test_importing_agents_makes_openmp_threads_sleep_unless_the_user_chose():
+    """agents sets OMP_WAIT_POLICY=PASSIVE before torch loads libgomp (spinning threads thrash a shared machine)."""
+    import os
+    import subprocess
+    import sys
+
+    probe = "import sys, os, agents; assert 'torch' in sys.modules; print(os.environ['OMP_WAIT_POLICY'])"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "PASSIVE"
+    out = subprocess.run([sys.executable, "-c", probe], env={**env, "OMP_WAIT_POLICY": "ACTIVE"},
+                         capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "ACTIVE"
+
+
 def test_device_auto_is_cpu_without_cuda():
     if torch.cuda.is_available():
         assert resolve_device("auto").type == "cuda"
