@@ -106,6 +106,13 @@ def test_idle_motion_penalty_only_once_no_arc_is_claimable():
     np.testing.assert_array_equal(rewards.idle_motion_reward(speed, welding, np.array([False, False]), 0.0), [0, 0, 0])
 
 
+def test_shared_welding_reward_mixes_own_and_team_mean():
+    r_w = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0]])  # two cells of 4 robots
+    np.testing.assert_allclose(rewards.shared_welding_reward(r_w, 1.0), [[0.5] * 4, [0.0] * 4])
+    np.testing.assert_allclose(rewards.shared_welding_reward(r_w, 0.25), [[0.875, 0.125, 0.125, 0.875], [0.0] * 4])
+    np.testing.assert_array_equal(rewards.shared_welding_reward(r_w, 0.0), r_w)
+
+
 # Robot-to-arc-start distances (3 robots x 3 arcs) for the pairing tests: robots 0 and 1 both have arc 0
 # nearest (0.1 and 0.2 m); robot 2 welds.
 RACE_D = np.array([[0.1, 0.5, 0.05],

@@ -226,6 +226,23 @@ def test_collision_penalty_scale_multiplies_r_c_and_leaves_the_contact_flags():
         weldcell.load("paper", collision_penalty_scale=-1.0)
 
 
+def test_welding_reward_sharing_pays_the_team_mean_of_r_w():
+    # Robot 1 captures arc_1 at its start (-0.6, -0.35); robots 0 and 2 are free. Eq. (3) pays [0, 1, 0].
+    for sharing, expected in ((0.0, [0.0, 1.0, 0.0]), (1.0, [1 / 3, 1 / 3, 1 / 3]), (0.5, [1 / 6, 2 / 3, 1 / 6])):
+        env = weldcell.load("paper", welding_reward_sharing=sharing)
+        env.reset()
+        env.physics.set_robot_positions(np.array([[-0.6, -0.35]]), [1])
+        env.task.after_step(env.physics)
+        assert env.task.state.robot_arc[1] == 0  # welding arc_1
+        terms = env.task.reward_terms
+        np.testing.assert_allclose(terms["weld"], expected, err_msg=str(sharing))
+        assert terms["weld"].sum() == pytest.approx(1.0)  # the team is paid the same welding, shared out
+        np.testing.assert_allclose(env.task.rewards, terms["weld"] + terms["distance"] + terms["collision"])
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(OptionError, match="welding_reward_sharing"):
+            weldcell.load("paper", welding_reward_sharing=bad)
+
+
 def test_idle_motion_penalty_replaces_r_d_of_an_idle_robot():
     env = weldcell.load("paper", idle_motion_penalty=2.0)
     env.reset()

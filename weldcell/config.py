@@ -50,6 +50,11 @@ class TaskConfig:
     avoid, and eq. (5)'s -1 per step is small beside an episode's return (about +120 on paper)."""
     idle_motion_penalty: float = 0.0
     """r_d (eq. 4) of a free robot once no arc is claimable becomes -this * its speed (m/s) instead of 0; 0 is the paper."""
+    welding_reward_sharing: float = 0.0
+    """r_w (eq. 3) of every robot becomes (1 - this) * its own + this * the team's mean; 0 is the paper, 1 shares it
+    fully. A training option: with each robot paid for its own welding, robots compete for the arcs (r_w sums to the
+    same whatever the order, so a robot gains by welding more of them, sooner); shared, a robot gains as much from a
+    teammate's weld as from its own, and discounting then favours welding in parallel, which shortens the makespan."""
     distance_potential_gamma: float = 0.0
     """0 is the paper: r_d (eq. 4) is Φ(s') = minus the distance to the nearest claimable start, every step. A value
     γ in (0, 1] pays it as potential-based shaping instead, γΦ(s') - Φ(s) (Ng et al. 1999), which leaves the best
@@ -95,6 +100,8 @@ class TaskConfig:
                 raise OptionError(f"{name}={_plain(value)}: must be a positive number")
         if not (isinstance(self.distance_potential_gamma, (int, float)) and 0.0 <= self.distance_potential_gamma <= 1.0):
             raise OptionError(f"distance_potential_gamma={_plain(self.distance_potential_gamma)}: must be a number in [0, 1] (0 is the paper's r_d)")
+        if not (isinstance(self.welding_reward_sharing, (int, float)) and 0.0 <= self.welding_reward_sharing <= 1.0):
+            raise OptionError(f"welding_reward_sharing={_plain(self.welding_reward_sharing)}: must be a number in [0, 1] (0 is the paper's r_w)")
         for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m", "welder_clearance_margin_m", "collision_penalty_scale",
                      "idle_motion_penalty"):
             value = getattr(self, name)

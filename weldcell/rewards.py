@@ -39,6 +39,13 @@ def welding_reward(welding: np.ndarray) -> np.ndarray:
     return welding.astype(np.float64)
 
 
+def shared_welding_reward(r_w: np.ndarray, sharing: float) -> np.ndarray:
+    """A training variant of eq. (3) (task option ``welding_reward_sharing``): (1 - sharing) * r_w + sharing * the
+    mean of r_w over the robots of the cell (last axis). Summed over the robots it is r_w's sum: the team is paid
+    the same welding, shared out."""
+    return (1.0 - sharing) * r_w + sharing * r_w.mean(axis=-1, keepdims=True)
+
+
 def distance_reward(d_start: np.ndarray, welding: np.ndarray, claimable: np.ndarray) -> np.ndarray:
     """Eq. (4), our reading: minus the distance of each free robot to its nearest claimable arc start.
 
