@@ -288,8 +288,14 @@ FAST = dataclasses.replace(
 # final checkpoint solved in 7 as with one step, but the two seeds that missed greedy's makespan (0, 7:
 # 108.1-109.2 against 104.7) weld in 93.1 and 101.4; time to solve median 1.7 min (2.5), training 32.4 min
 # for the 10 runs (41.0). The failures are now robot contacts (docs/results.md, "n-step returns").
+# It discounts by 0.97, not the paper's 0.95: a value horizon of about 33 steps instead of 20, a third
+# of an episode. With 0.95 half the seeds' finals welded greedy's way and two missed greedy's makespan
+# (107.9, 105.1 against 104.7); 0.97 alone solved those two but brought robot contacts back, as the
+# welding ahead (eq. 3) outweighs the same r_c; with r_c x 4 in training too (MATD3_TRAIN_TASK) the
+# best and final checkpoints were solved in 10 of 10 seeds (AMD EPYC, 2026-12-21; docs/results.md,
+# "A longer horizon with r_c x 4").
 MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.002, lr_decay_start=200,
-                            noise_std_end=0.1, n_step=3)
+                            noise_std_end=0.1, n_step=3, gamma=0.97)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
 """Named presets selectable with ``weldcell train --preset``."""
@@ -319,12 +325,13 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # solved checkpoints 1.04-1.30x the planner's (1.36-1.81x without), final checkpoint solved in 5 of
     # 10 (4), any policy solved in 7 (6), median time to solve 6.1 min (9.8, on a busier machine).
     "idle_motion_penalty": 1.0,
-    # r_c (eq. 5) doubled, and a free robot standing on the rest of a seam being welded charged r_c's
+    # r_c (eq. 5) scaled, and a free robot standing on the rest of a seam being welded charged r_c's
     # robot term as if it touched (the welder cannot steer round it). 10 seeds on paper, 400 episodes
-    # (AMD EPYC, 2026-12-21): final checkpoint solved in 8 of 10, every final obstacle- and contact-free
-    # (the 2 unsolved are 0.4 and 3.2 steps slower than greedy); r_c x 2 alone: final solved in 6, and
-    # in 7 of 10 without either (Intel Xeon); docs/results.md, "Doubling r_c in training".
-    "collision_penalty_scale": 2.0,
+    # (AMD EPYC, 2026-12-21), with γ 0.95: r_c x 2 and keep_off_seams solved the final in 8 of 10, every
+    # final clean; r_c x 2 alone in 6, neither in 7 (Intel Xeon); docs/results.md, "Doubling r_c in
+    # training". With γ 0.97 (MATD3) r_c x 2 left robot contacts in 4 finals; x 4 in none, and the final
+    # was solved in 10 of 10 (docs/results.md, "A longer horizon with r_c x 4").
+    "collision_penalty_scale": 4.0,
     "keep_off_seams": True,
 })
 
