@@ -13,8 +13,9 @@ are judged the same way.
 
 Parts (``--part``), each a folder ``--out/<part>/<name>_seed<k>`` per run; the
 times are for the default preset with ``--jobs 1`` on 2 cores (a run on
-``paper``: about 4 min of training on 2 torch threads, then about a minute
-judging its ~80 kept policies; ``--jobs 2`` runs two at once, one thread each):
+``paper``: about 4 min of training on 2 torch threads on an Intel Xeon, 6.7 on
+an AMD EPYC, then a minute or two judging its ~80 kept policies; ``--jobs 2``
+runs two at once, one thread each, 6.6-8.5 min a run on the AMD EPYC):
 
 - ``seeds``: the default preset on ``paper``, default weights, ``--seeds 0-9``:
   per seed the time to solve, best and final solved?, the lowest success rate
