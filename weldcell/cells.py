@@ -413,9 +413,9 @@ class WeldCells:
                 self.robot_hit[cell[hit], robot[hit]] = True
         if self._weld_changed or self._claimable is None:  # r_w and the claimable arcs change only with an event
             self._r_w, self._claimable = rewards.welding_reward(is_welding), welding.claimable(state)
+            if cfg.welding_reward_sharing > 0.0:  # r_w (eq. 3) paid to the team: no gain in racing a teammate for an arc
+                self._r_w = rewards.shared_welding_reward(self._r_w, cfg.welding_reward_sharing)
         r_w, claimable = self._r_w, self._claimable
-        if cfg.welding_reward_sharing > 0.0:  # r_w (eq. 3) paid to the team: no gain in racing a teammate for an arc
-            r_w = rewards.shared_welding_reward(r_w, cfg.welding_reward_sharing)
         # Eq. (4); with distance_matching, r_d to a robot's own arc of a greedy pairing (no race for one arc).
         r_d, matched = rewards.shaped_distance_reward(prox.d_start, is_welding, claimable, cfg.distance_matching)
         if cfg.distance_potential_gamma > 0.0:  # r_d as potential-based shaping: γΦ(s') - Φ(s), Φ = eq. (4)

@@ -98,10 +98,10 @@ class TaskConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise OptionError(f"{name}={_plain(value)}: must be a positive number")
-        if not (isinstance(self.distance_potential_gamma, (int, float)) and 0.0 <= self.distance_potential_gamma <= 1.0):
-            raise OptionError(f"distance_potential_gamma={_plain(self.distance_potential_gamma)}: must be a number in [0, 1] (0 is the paper's r_d)")
-        if not (isinstance(self.welding_reward_sharing, (int, float)) and 0.0 <= self.welding_reward_sharing <= 1.0):
-            raise OptionError(f"welding_reward_sharing={_plain(self.welding_reward_sharing)}: must be a number in [0, 1] (0 is the paper's r_w)")
+        for name, term in (("distance_potential_gamma", "r_d"), ("welding_reward_sharing", "r_w")):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
+                raise OptionError(f"{name}={_plain(value)}: must be a number in [0, 1] (0 is the paper's {term})")
         for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m", "welder_clearance_margin_m", "collision_penalty_scale",
                      "idle_motion_penalty"):
             value = getattr(self, name)
