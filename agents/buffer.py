@@ -27,8 +27,9 @@ from weldcell.errors import CheckpointError
 
 
 _MASKS = ("acting", "next_acting")
-_OPTIONAL = (*_MASKS, "horizon")
-"""Fields a buffer saved before they existed lacks; each defaults to ones (every action applied, one-step returns)."""
+_OPTIONAL = (*_MASKS, "horizon", "costs")
+"""Fields a buffer saved before they existed lacks; each defaults to ones (every action applied, one-step returns),
+``costs`` to zeros (no contact cost stored)."""
 
 
 @dataclass
@@ -54,6 +55,9 @@ class Batch:
     horizon: torch.Tensor | None = None
     """Steps h between x and x' (n-step returns, agents.nstep): rewards is Σ_{k<h} γ^k r_{t+k} and the target
     bootstraps with γ^h; shape (S,), default all 1 (Algorithm 1's one-step transition)."""
+    costs: torch.Tensor | None = None
+    """The collision part k3 r_c of ``rewards`` (eq. 5 weighted; summed like it over the horizon), shape (S, N),
+    default all 0: the contact multiplier (``TrainConfig.contact_constraint_lr``) rescales it at update time."""
 
     def __post_init__(self) -> None:
         for name in _MASKS:
@@ -61,12 +65,14 @@ class Batch:
                 setattr(self, name, torch.ones_like(self.rewards))
         if self.horizon is None:
             self.horizon = torch.ones_like(self.terminated)
+        if self.costs is None:
+            self.costs = torch.zeros_like(self.rewards)
 
 
 class ReplayBuffer:
-    """Fixed-size ring buffer of (x, a, r, x', terminated, truncated, acting, next_acting, horizon)."""
+    """Fixed-size ring buffer of (x, a, r, x', terminated, truncated, acting, next_acting, horizon, costs)."""
 
-    _FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated", "acting", "next_acting", "horizon")
+    _FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated", "acting", "next_acting", "horizon", "costs")
 
     def __init__(self, capacity: int, n_agents: int, obs_dim: int, act_dim: int, seed: int | np.random.SeedSequence | None = None) -> None:
         self.capacity = int(capacity)
@@ -80,6 +86,7 @@ class ReplayBuffer:
         self.acting = np.ones((capacity, n_agents), np.float32)
         self.next_acting = np.ones((capacity, n_agents), np.float32)
         self.horizon = np.ones(capacity, np.float32)
+        self.costs = np.zeros((capacity, n_agents), np.float32)
         self.position = 0
         """Row the next transition is written to."""
         self.size = 0
@@ -117,12 +124,14 @@ class ReplayBuffer:
         acting: np.ndarray | None = None,
         next_acting: np.ndarray | None = None,
         horizon: np.ndarray | None = None,
+        costs: np.ndarray | None = None,
     ) -> None:
-        """Store K joint transitions in order: (K, N, obs_dim), (K, N, act_dim), (K, N), (K, N, obs_dim), (K,), (K,), (K, N), (K, N), (K,).
+        """Store K joint transitions in order: (K, N, obs_dim), (K, N, act_dim), (K, N), (K, N, obs_dim), (K,), (K,), (K, N), (K, N), (K,), (K, N).
 
         ``acting`` marks the robots whose action the env applied, ``next_acting``
         those whose next action it will apply (default: every robot); ``horizon``
-        is each row's number of steps from x to x' (default 1; see :class:`Batch`).
+        is each row's number of steps from x to x' (default 1; see :class:`Batch`);
+        ``costs`` the collision part of ``rewards`` (default 0).
 
         One fancy-indexed write per field; rows wrap around the ring, and of more
         than ``capacity`` rows only the last ``capacity`` stay (as K single adds would leave it).
@@ -132,9 +141,10 @@ class ReplayBuffer:
         acting = everyone if acting is None else acting
         next_acting = everyone if next_acting is None else next_acting
         horizon = np.ones(k, np.float32) if horizon is None else horizon
-        fields = (obs, actions, rewards, next_obs, terminated, truncated, acting, next_acting, horizon)
+        costs = np.zeros((k, self.n_agents), np.float32) if costs is None else costs
+        fields = (obs, actions, rewards, next_obs, terminated, truncated, acting, next_acting, horizon, costs)
         mask = self.acting.shape[1:]
-        shapes = (self.obs.shape[1:], self.actions.shape[1:], self.rewards.shape[1:], self.next_obs.shape[1:], (), (), mask, mask, ())
+        shapes = (self.obs.shape[1:], self.actions.shape[1:], self.rewards.shape[1:], self.next_obs.shape[1:], (), (), mask, mask, (), mask)
         for name, values, shape in zip(self._FIELDS, fields, shapes):
             if np.shape(values) != (k, *shape):
                 raise ValueError(f"replay buffer add_batch: {name} has shape {np.shape(values)}, expected {(k, *shape)}")
@@ -244,12 +254,13 @@ class ReplayBuffer:
         """
         try:
             with np.load(path, allow_pickle=False) as data:
-                # Reads and CRC-checks every array; a buffer saved before the masks (or the horizon) existed counts
-                # every action as applied (and every row as a one-step transition).
+                # Reads and CRC-checks every array; a buffer saved before the masks (or the horizon, or the costs)
+                # existed counts every action as applied (every row as a one-step transition, with no cost).
                 arrays = {name: data[name] for name in self._FIELDS if name in data.files or name not in _OPTIONAL}
                 for name in _MASKS:
                     arrays.setdefault(name, np.ones(arrays["rewards"].shape, np.float32))
                 arrays.setdefault("horizon", np.ones(arrays["terminated"].shape, np.float32))
+                arrays.setdefault("costs", np.zeros(arrays["rewards"].shape, np.float32))
                 rng_state = str(data["rng"])
                 generation = str(data["generation"]) if "generation" in data.files else None
                 position = int(data["position"]) if "position" in data.files else None

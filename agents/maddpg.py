@@ -172,6 +172,8 @@ class MADDPG:
         """Number of completed calls of :meth:`update`."""
         self.lr_factor = 1.0
         """The learning rates' current fraction of the config's (:meth:`set_lr_factor`)."""
+        self.contact_multiplier = 1.0
+        """λ: the TD targets see r + (λ - 1) k3 r_c, the collision part rescaled (the trainer's contact constraint; 1: eq. 2 as stored)."""
 
     @property
     def policy_actors(self) -> Actors:
@@ -220,8 +222,11 @@ class MADDPG:
         with torch.no_grad():
             # With twin critics the smaller of the two target values (clipped double-Q).
             next_q = self.target_critics(b.next_obs.flatten(2), self.target_actions(b.next_obs, b.next_acting)).min(dim=0).values
+            rewards = b.rewards
+            if self.contact_multiplier != 1.0:  # the contact constraint: k3 r_c (stored beside r) weighs λ times
+                rewards = rewards + (self.contact_multiplier - 1.0) * b.costs
             # r_i of robot i's own minibatch, or the team's mean reward for every critic.
-            rewards = b.rewards.mean(dim=2).expand(self.n_agents, -1) if self.config.shared_reward else self._own(b.rewards)
+            rewards = rewards.mean(dim=2).expand(self.n_agents, -1) if self.config.shared_reward else self._own(rewards)
             rewards = self.config.reward_scale * rewards
             # An n-step row bootstraps with γ^h (h = its horizon, agents.nstep); one-step rows keep line 12 as it is.
             gamma = self.config.gamma if self.config.n_step == 1 else self.config.gamma ** b.horizon.expand(self.n_agents, -1)
@@ -303,6 +308,7 @@ class MADDPG:
             "actor_optim": self.actor_optim.state_dict(),
             "critic_optim": self.critic_optim.state_dict(),
             "updates": self.updates,
+            "contact_multiplier": self.contact_multiplier,
         }
         if self.average_actors is not None:
             state["average_actors"] = self.average_actors.state_dict()
@@ -320,3 +326,4 @@ class MADDPG:
             # A run that turns the average on at resume starts it from the online actors.
             self.average_actors.load_state_dict(state.get("average_actors", state["actors"]))
         self.updates = int(state["updates"])
+        self.contact_multiplier = float(state.get("contact_multiplier", 1.0))  # checkpoints from before the constraint: 1

@@ -23,7 +23,8 @@ def _mlp_params(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> int:
 def estimate_memory(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int) -> dict[str, int]:
     """Bytes a run will allocate: replay buffer, networks (+ targets, gradients, Adam), one update's tensors."""
     n, f32 = n_agents, 4
-    per_transition = (2 * n * obs_dim + n * act_dim + n + 2) * f32
+    # x and x', a, r, the two acting masks and the costs per robot; terminated, truncated and the horizon per row.
+    per_transition = (2 * n * obs_dim + n * act_dim + 4 * n + 3) * f32
     heads = config.critic_heads
     joint_in = n * (obs_dim + act_dim)
     params = n * _mlp_params(obs_dim, config.actor_hidden, act_dim) + heads * n * _mlp_params(joint_in, config.critic_hidden, 1)

@@ -46,6 +46,7 @@ class ReferenceLearner:
         # Network h*N + i of the stack is head h of robot i.
         self.critics = [[_mlp(learner.critics.net, h * n + i) for h in range(heads)] for i in range(n)]
         self.target_critics = [[_mlp(learner.target_critics.net, h * n + i) for h in range(heads)] for i in range(n)]
+        self.contact_multiplier = learner.contact_multiplier
 
     def target(self, i: int, b: Batch, target_noise: torch.Tensor | None = None) -> torch.Tensor:
         """y^j = r_i + γ (1 - terminated) min_h Q'_ih(x', a'_1..a'_N) for robot i's minibatch (line 12; γ^h for n-step rows)."""
@@ -59,7 +60,8 @@ class ReferenceLearner:
                 next_actions.append(a * b.next_acting[:, k : k + 1])  # a welding robot's action is ignored
             xa = torch.cat([b.next_obs.flatten(1), torch.cat(next_actions, dim=1)], dim=1)
             next_q = torch.stack([q(xa).squeeze(-1) for q in self.target_critics[i]]).min(dim=0).values
-            reward = b.rewards.mean(dim=1) if cfg.shared_reward else b.rewards[:, i]
+            rewards = b.rewards + (self.contact_multiplier - 1.0) * b.costs  # k3 r_c weighs λ times
+            reward = rewards.mean(dim=1) if cfg.shared_reward else rewards[:, i]
             gamma = cfg.gamma if cfg.n_step == 1 else cfg.gamma ** b.horizon  # an n-step row: γ^h
             return cfg.reward_scale * reward + gamma * (1.0 - b.terminated) * next_q
 

@@ -76,8 +76,9 @@ EVAL_FIELDS = (
     "env_steps",
     "updates",
     "wall_s",
+    "contact_multiplier",
 )
-"""Columns of eval.csv (wall_s: the run's training wall-clock when the evaluation ended)."""
+"""Columns of eval.csv (wall_s: the run's training wall-clock when the evaluation ended; contact_multiplier: λ after it)."""
 
 
 def metrics_fields(agents: Sequence[str]) -> list[str]:

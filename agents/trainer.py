@@ -39,6 +39,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import json
+import math
 import os
 import platform
 import signal
@@ -136,6 +137,24 @@ def lr_factor(decay_start: int, episode: int, total: int) -> float:
     if decay_start <= 0 or episode < decay_start or total <= decay_start:
         return 1.0
     return (total - episode) / (total - decay_start)
+
+
+def contact_rate(metrics: Mapping[str, Any]) -> float:
+    """The fraction of an evaluation's episodes that touched something: the worse of its obstacle and robot rates."""
+    return max(1.0 - float(metrics["obstacle_free_rate"]), float(metrics["robot_collision_rate"]))
+
+
+def next_contact_multiplier(multiplier: float, rate: float, config: TrainConfig) -> float:
+    """λ after an evaluation whose contact rate was ``rate``: log λ += η (rate - c*), kept in [1/max, max].
+
+    Contacts are the solved rule's constraint, not a price: a Lagrange multiplier on them (as in constrained
+    RL, e.g. Tessler et al. 2019's reward-constrained policy optimisation) rises while the policy touches more
+    than c* and falls slowly while it touches less, so the weight of r_c against r_w and r_d (eq. 2) settles
+    where the policy just keeps clear, whatever the weights or the cell. In log space: a ratio, not a step.
+    """
+    top = config.contact_multiplier_max
+    log = math.log(multiplier) + config.contact_constraint_lr * (rate - config.contact_constraint_target)
+    return float(min(max(math.exp(log), 1.0 / top), top))
 
 
 def _episode_seed(seed: int, episode: int) -> int:
@@ -354,12 +373,18 @@ class Trainer:
             # and its row is marked, so its critic sees the true joint action and its actor gets no gradient there.
             applied = self.env.applied_actions.astype(np.float32)
             acting, next_acting = (~self.env.ignored_actions).astype(np.float32), (~self.env.welding).astype(np.float32)
+            cost = self.env.collision_rewards.astype(np.float32)  # k3 r_c, stored beside r for the contact constraint
             if window is None:
                 self.buffer.add_batch(
-                    obs[live], applied[live], reward[live], next_obs[live], terminated[live], truncated[live], acting[live], next_acting[live]
+                    obs[live], applied[live], reward[live], next_obs[live], terminated[live], truncated[live], acting[live], next_acting[live],
+                    None, cost[live],  # a one-step row's horizon: 1
                 )  # line 8
             else:  # n-step rows: a step is stored once its n-th successor (or its episode's end) is seen
-                self.buffer.add_batch(*window.push(obs, applied, reward, next_obs, terminated, truncated, acting, next_acting, live))
+                # r and k3 r_c as two channels of one reward: each is summed over the horizon the same way.
+                o, a, both, o2, term, trunc, act, next_act, h = window.push(
+                    obs, applied, np.stack([reward, cost], axis=-1), next_obs, terminated, truncated, acting, next_acting, live
+                )
+                self.buffer.add_batch(o, a, both[..., 0], o2, term, trunc, act, next_act, h, both[..., 1])
             before = self.env_steps
             self.env_steps += int(live.sum())
             due = self.env_steps // cfg.update_every_steps - before // cfg.update_every_steps
@@ -463,6 +488,8 @@ class Trainer:
         with self._interruptible():
             metrics = evaluate(self.eval_env, policy, self.config.eval_episodes, seed=EVAL_SEED).metrics
         self.pending_eval = False
+        if self.config.contact_constraint_lr > 0.0:
+            self.learner.contact_multiplier = next_contact_multiplier(self.learner.contact_multiplier, contact_rate(metrics), self.config)
         current = score(metrics)
         improved = self.best_score is None or current > self.best_score
         if improved:
@@ -470,7 +497,7 @@ class Trainer:
             self.folder.save_best(self._payload())
         row = {k: metrics.get(k) for k in EVAL_FIELDS}
         row.update(episode=self.episode, episodes=metrics["episodes"], best=int(improved), env_steps=self.env_steps,
-                   updates=self.learner.updates, wall_s=round(self.run_wall_s(), 3))
+                   updates=self.learner.updates, wall_s=round(self.run_wall_s(), 3), contact_multiplier=self.learner.contact_multiplier)
         self.folder.append_eval(row)
         if self.config.keep_policies:  # for curves and time-to-solve measured afterwards on other seeds
             self.folder.save_policy(self.episode, self._policy_payload())
@@ -484,6 +511,8 @@ class Trainer:
         metrics, improved = self.evaluate_now()
         for key in ("completion_rate", "obstacle_free_rate", "success_rate", "robot_contact_free_rate", "makespan_steps_censored_mean"):
             writer.add_scalar(f"eval/{key}", metrics[key], self.episode)
+        if self.config.contact_constraint_lr > 0.0:
+            writer.add_scalar("train/contact_multiplier", self.learner.contact_multiplier, self.episode)
         makespan = metrics["makespan_steps_mean"]
         bar.write(
             f"eval @ {self.episode}: success {metrics['success_rate']:.0%} (completion "

@@ -109,3 +109,24 @@ def test_rollback_undoes_adds_and_samples_even_in_a_full_ring():
 def test_empty_buffer_refuses_to_sample():
     with pytest.raises(ValueError, match="empty"):
         ReplayBuffer(3, 1, 1, 1).sample(1)
+
+
+def test_costs_are_stored_sampled_saved_and_an_old_buffer_has_none(tmp_path):
+    buffer = ReplayBuffer(10, 2, 1, 2, seed=0)
+    obs, actions, flags = np.zeros((3, 2, 1), np.float32), np.zeros((3, 2, 2), np.float32), np.zeros(3)
+    costs = np.array([[0.0, -1.0], [-2.0, 0.0], [0.0, 0.0]], np.float32)
+    buffer.add_batch(obs, actions, np.ones((3, 2), np.float32), obs, flags, flags, costs=costs)
+    assert set(map(tuple, buffer.sample(50).costs.numpy().tolist())) == set(map(tuple, costs.tolist()))
+    buffer.add_batch(obs, actions, np.ones((3, 2), np.float32), obs, flags, flags)  # no costs given: none
+    np.testing.assert_array_equal(buffer.costs[3:6], 0.0)
+    with pytest.raises(ValueError, match="costs has shape"):
+        buffer.add_batch(obs, actions, np.ones((3, 2), np.float32), obs, flags, flags, costs=np.zeros(3, np.float32))
+    buffer.save(tmp_path / "b.npz")
+    loaded = ReplayBuffer(10, 2, 1, 2, seed=0)
+    loaded.load(tmp_path / "b.npz")
+    np.testing.assert_array_equal(loaded.costs[:3], costs)
+    with np.load(tmp_path / "b.npz") as data:  # a buffer written before the costs existed
+        np.savez(tmp_path / "old.npz", **{k: data[k] for k in data.files if k != "costs"})
+    old = ReplayBuffer(10, 2, 1, 2, seed=0)
+    old.load(tmp_path / "old.npz")
+    np.testing.assert_array_equal(old.costs[:6], 0.0)

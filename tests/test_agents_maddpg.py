@@ -110,6 +110,29 @@ def test_shared_reward_gives_every_critic_the_team_mean():
     torch.testing.assert_close(losses, torch.tensor([9.0, 4.0]))
 
 
+def test_the_contact_multiplier_rescales_only_the_stored_collision_part():
+    learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, gamma=0.5, grad_clip_norm=0.0))
+    _constant(learner.target_critics, [2.0, 2.0])
+    _constant(learner.critics, [0.0, 0.0])
+    batch = _batch()
+    batch.rewards[:, 0], batch.rewards[:, 1] = 1.0, -3.0  # robot 1: r_w + r_d = -1, k3 r_c = -2
+    batch.costs = torch.zeros_like(batch.rewards)
+    batch.costs[:, 1] = -2.0
+    batch.terminated.zero_()
+    # λ = 1: y = r + 0.5 * 2 = [2, -2], losses 4 and 4.
+    torch.testing.assert_close(learner.critic_losses(learner._stack(batch)), torch.tensor([4.0, 4.0]))
+    # λ = 3: robot 1's r = -1 + 3 * (-2) = -7, y = -6, loss 36; robot 0 (no cost) unchanged.
+    learner.contact_multiplier = 3.0
+    torch.testing.assert_close(learner.critic_losses(learner._stack(batch)), torch.tensor([4.0, 36.0]))
+    state = learner.state_dict()
+    fresh = MADDPG(2, 3, 2, SMALL)
+    fresh.load_state_dict(state)
+    assert fresh.contact_multiplier == 3.0
+    del state["contact_multiplier"]  # a checkpoint from before the constraint
+    fresh.load_state_dict(state)
+    assert fresh.contact_multiplier == 1.0
+
+
 def test_twin_critics_bootstrap_from_the_smaller_target():
     learner = MADDPG(2, 3, 2, dataclasses.replace(SMALL, gamma=0.5, algo="matd3"))
     _constant(learner.target_critics, [4.0, 4.0, 2.0, 6.0])  # head 0: (4, 4), head 1: (2, 6)

@@ -23,7 +23,10 @@ CASES = {
     "matd3": dataclasses.replace(MATD3, target_noise_std=0.0),
     "paper (a minibatch per robot)": PAPER,
     "team reward, action penalty": dataclasses.replace(FAST, target_noise_std=0.0, shared_reward=True, actor_action_l2=0.1, reward_scale=0.5),
+    "contact multiplier": dataclasses.replace(MATD3, target_noise_std=0.0, contact_constraint_lr=1.0),
 }
+MULTIPLIER = {"contact multiplier": 2.5}
+"""λ of the cases that set one (k3 r_c of the stored costs then weighs 2.5 times in the TD target)."""
 
 
 def _batch(seed: int) -> Batch:
@@ -38,6 +41,7 @@ def _batch(seed: int) -> Batch:
         truncated=torch.zeros(S, dtype=torch.float64),
         acting=(torch.rand(S, N, **f64) < 0.7).double(),
         next_acting=(torch.rand(S, N, **f64) < 0.7).double(),
+        costs=-(torch.rand(S, N, **f64) < 0.2).double(),
     )
 
 
@@ -67,6 +71,7 @@ def _row(grad: torch.Tensor, row: int) -> torch.Tensor:
 def test_batched_update_equals_the_per_robot_loop(name):
     config = CASES[name]
     learner = _learner(config)
+    learner.contact_multiplier = MULTIPLIER.get(name, 1.0)
     reference = ReferenceLearner(learner)
     batches = [_batch(seed) for seed in range(N)] if config.sample_per_agent else [_batch(0)] * N
     stacked = learner._stack(batches if config.sample_per_agent else batches[0])

@@ -5,13 +5,16 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
+
+import numpy as np
 
 import pytest
 
 from agents.checkpoint import load_checkpoint
 from agents.config import FAST, TrainConfig
 from agents.run_folder import saved_tasks
-from agents.trainer import Trainer
+from agents.trainer import Trainer, contact_rate, next_contact_multiplier
 from conftest import TWO_ARCS, TWO_ROBOTS, cell_xml
 from weldcell.config import TaskConfig
 from weldcell.errors import CheckpointError, OptionError
@@ -222,3 +225,66 @@ def test_the_averaged_actors_are_the_policy_and_the_learning_rate_decays(tmp_pat
         assert all((shipped[k] == average[k]).all() for k in average)
     online = trainer.learner.actors.state_dict()
     assert any((online[k] != average[k]).any() for k in online)
+
+
+# --- contacts as a constraint: k3 r_c stored beside r, λ moved by each evaluation ---------------------------
+
+
+def test_the_collision_part_of_every_reward_is_stored_beside_it(tmp_path, write_scene):
+    # An obstacle 0.2 m from robot_a and a 0.3 m clearance margin: r_c fires from the first step. With weights
+    # (0, 0, 2) the reward is k3 r_c alone, so the two stored columns agree row by row, one-step and 3-step.
+    scene = str(write_scene(cell_xml(TWO_ROBOTS, TWO_ARCS, obstacles=[("obstacle_post", -0.5, -0.3, 0.05)])))
+    task = {**TASK, "weights": (0.0, 0.0, 2.0), "clearance_margin_m": 0.3}
+    for n_step in (1, 3):
+        trainer = Trainer(dataclasses.replace(TINY, n_step=n_step), scene, task, tmp_path / f"n{n_step}", log=quiet)
+        trainer.train(progress=False)
+        n = len(trainer.buffer)
+        assert (trainer.buffer.costs[:n] < 0).any() and (trainer.buffer.costs[:n] == 0).any()
+        np.testing.assert_array_equal(trainer.buffer.costs[:n], trainer.buffer.rewards[:n])
+    # With the default weights the cost is the reward's collision part only: never above it where the rest is >= 0.
+    trainer = Trainer(TINY, scene, {**TASK, "clearance_margin_m": 0.3}, tmp_path / "equal", log=quiet)
+    trainer.train(progress=False)
+    costs = trainer.buffer.costs[: len(trainer.buffer)]
+    assert set(np.unique(costs)) <= {0.0, -1.0, -2.0}  # eq. (5): -1 per obstacle touched, -1 per robot
+
+
+def test_the_contact_multiplier_follows_the_contact_rate_in_log_space():
+    config = dataclasses.replace(TINY, contact_constraint_lr=2.0, contact_constraint_target=0.01, contact_multiplier_max=4.0)
+    assert next_contact_multiplier(1.0, 0.31, config) == pytest.approx(math.exp(2.0 * 0.30))  # 31 % touched: x 1.82
+    assert next_contact_multiplier(2.0, 0.0, config) == pytest.approx(2.0 * math.exp(-0.02))  # clean: slowly back
+    assert next_contact_multiplier(2.0, 0.01, config) == pytest.approx(2.0)  # at the target: unchanged
+    assert next_contact_multiplier(3.9, 1.0, config) == 4.0 and next_contact_multiplier(0.2505, 0.0, config) == 0.25
+    # The worse of the two rates the solved rule bounds.
+    assert contact_rate({"obstacle_free_rate": 0.9, "robot_collision_rate": 0.05}) == pytest.approx(0.1)
+    assert contact_rate({"obstacle_free_rate": 1.0, "robot_collision_rate": 0.2}) == pytest.approx(0.2)
+    with pytest.raises(OptionError, match="--contact-constraint-lr"):
+        dataclasses.replace(TINY, contact_constraint_lr=-1.0)
+    with pytest.raises(OptionError, match="--contact-multiplier-max"):
+        dataclasses.replace(TINY, contact_multiplier_max=0.5)
+
+
+def test_the_multiplier_moves_with_each_evaluation_is_logged_and_resumes(tmp_path, write_scene):
+    scene = str(write_scene(cell_xml(TWO_ROBOTS, TWO_ARCS, obstacles=[("obstacle_post", -0.5, -0.42, 0.05)])))
+    config = dataclasses.replace(TINY, episodes=6, contact_constraint_lr=1.0)
+    straight = Trainer(config, scene, TASK, tmp_path / "straight", log=quiet)
+    straight.train(progress=False)
+    rows = list(csv.DictReader(open(tmp_path / "straight" / "eval.csv")))
+    # Each row's λ is the one before it moved by that evaluation's contact rate (robot_a starts touching the post).
+    lam = 1.0
+    for row in rows:
+        rate = max(1.0 - float(row["obstacle_free_rate"]), float(row["robot_collision_rate"]))
+        lam = next_contact_multiplier(lam, rate, config)
+        assert float(row["contact_multiplier"]) == pytest.approx(lam)
+    assert lam > 1.0 and straight.learner.contact_multiplier == pytest.approx(lam)
+    assert load_checkpoint(tmp_path / "straight" / "checkpoints" / "latest.pt")["learner"]["contact_multiplier"] == pytest.approx(lam)
+    # Resumed halfway, the run continues with its λ: the same episodes and evaluations as the straight run.
+    Trainer(config, scene, TASK, tmp_path / "resumed", log=quiet).train(episodes=4, progress=False)
+    Trainer(config, scene, TASK, tmp_path / "resumed", resume=True, log=quiet).train(progress=False)
+    assert _rows(tmp_path / "resumed") == _rows(tmp_path / "straight")
+    again = [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(open(tmp_path / "resumed" / "eval.csv"))]
+    assert again == [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+    # Off (the default), λ stays 1.
+    off = Trainer(TINY, scene, TASK, tmp_path / "off", log=quiet)
+    off.train(progress=False)
+    assert off.learner.contact_multiplier == 1.0
+    assert {r["contact_multiplier"] for r in csv.DictReader(open(tmp_path / "off" / "eval.csv"))} == {"1.0"}

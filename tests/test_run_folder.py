@@ -279,8 +279,8 @@ def test_out_that_cannot_be_a_run_folder_is_one_line(tmp_path, scene, capsys, ma
 
 def test_memory_is_estimated_and_a_run_too_large_is_refused():
     parts = estimate_memory(FAST, n_agents=3, obs_dim=54, act_dim=2)
-    # Replay buffer: 50,000 rows of 2 x 3 x 54 + 3 x 2 + 3 + 2 floats.
-    assert parts["replay buffer"] == 50_000 * (2 * 3 * 54 + 6 + 3 + 2) * 4
+    # Replay buffer: 50,000 rows of 2 x 3 x 54 (x, x') + 3 x 2 (a) + 4 x 3 (r, acting, next_acting, costs) + 3 floats.
+    assert parts["replay buffer"] == 50_000 * (2 * 3 * 54 + 6 + 12 + 3) * 4
     assert check_memory(FAST, 3, 54, 2, available=16 * 10**9) == sum(parts.values())
     with pytest.raises(OptionError) as info:
         check_memory(FAST, 60, 1776, 2, available=16 * 10**9)

@@ -200,6 +200,17 @@ class WeldVectorEnv(gymnasium.vector.VectorEnv):
         return self.cells.ignored_actions
 
     @property
+    def collision_rewards(self) -> np.ndarray:
+        """(B, n) the collision part k3 r_c (eq. 5 weighted, eq. 2) of the last step's rewards, with the task's shaping.
+
+        A learner that treats contacts as a constraint (``agents``' contact multiplier) stores it beside the reward.
+        """
+        if not self._started:
+            raise ActionError("collision_rewards before reset(); call reset() and step() first")
+        k3 = self.cells.config.weights[2]
+        return k3 * self.cells.reward_terms["collision"]
+
+    @property
     def welding(self) -> np.ndarray:
         """(B, n) bool: the robots welding now; the next step ignores their actions."""
         if not self._started:
