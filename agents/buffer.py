@@ -57,7 +57,7 @@ class Batch:
     bootstraps with γ^h; shape (S,), default all 1 (Algorithm 1's one-step transition)."""
     costs: torch.Tensor | None = None
     """The collision part k3 r_c of ``rewards`` (eq. 5 weighted; summed like it over the horizon), shape (S, N),
-    default all 0: the contact multiplier (``TrainConfig.contact_constraint_lr``) rescales it at update time."""
+    default all 0: the contact multiplier (``TrainConfig.contact_multiplier_step``) rescales it at update time."""
 
     def __post_init__(self) -> None:
         for name in _MASKS:

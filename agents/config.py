@@ -86,10 +86,10 @@ class TrainConfig:
     """Every critic learns the mean of all robots' rewards (a team reward) instead of its own r_i (line 12)."""
 
     # --- contacts as a constraint (training only; the rewards logged and evaluated stay eq. 2's) ---
-    contact_constraint_lr: float = 0.0
-    """Step η of the contact multiplier λ, which scales the collision part k3 r_c of every stored reward when it enters the TD target: after each training evaluation log λ += η (c - c*), c the evaluation's fraction of episodes with a contact (an obstacle or a robot); 0 keeps λ = 1 (off)."""
-    contact_constraint_target: float = 0.01
-    """The contact rate c* that λ aims at, a fraction of evaluation episodes (the solved rule allows 2 % robot contact, 2 % obstacle)."""
+    contact_multiplier_step: float = 0.0
+    """Step η of log λ, the contact multiplier that scales the collision part k3 r_c of every stored reward as it enters the TD target. After each training evaluation λ falls by e^η while it does not weld every arc in 98 % of its episodes (the task first), rises by e^η while it does but more than contact_rate_limit of them touched something, and stays once both hold; 0 keeps λ = 1 (off)."""
+    contact_rate_limit: float = 0.02
+    """The contact rate λ holds the evaluations to: a fraction of episodes with an obstacle or a robot touched (the solved rule's 2 %)."""
     contact_multiplier_max: float = 8.0
     """λ stays in [1/this, this]."""
     actor_action_l2: float = 0.0
@@ -186,8 +186,8 @@ class TrainConfig:
             "noise_correlation": (0.0 <= self.noise_correlation < 1.0, "a number in [0, 1)"),
             "grad_clip_norm": (self.grad_clip_norm >= 0.0, "a number >= 0 (0 turns clipping off)"),
             "reward_scale": (self.reward_scale > 0.0, "a number > 0 (a negative scale turns penalties into rewards)"),
-            "contact_constraint_lr": (self.contact_constraint_lr >= 0.0, "a number >= 0 (0 turns the contact multiplier off)"),
-            "contact_constraint_target": (0.0 <= self.contact_constraint_target < 1.0, "a fraction in [0, 1)"),
+            "contact_multiplier_step": (self.contact_multiplier_step >= 0.0, "a number >= 0 (0 turns the contact multiplier off)"),
+            "contact_rate_limit": (0.0 <= self.contact_rate_limit < 1.0, "a fraction in [0, 1)"),
             "contact_multiplier_max": (self.contact_multiplier_max >= 1.0, "a number >= 1"),
             "actor_action_l2": (self.actor_action_l2 >= 0.0, "a number >= 0"),
             "target_noise_std": (self.target_noise_std >= 0.0, "a number >= 0"),

@@ -139,22 +139,32 @@ def lr_factor(decay_start: int, episode: int, total: int) -> float:
     return (total - episode) / (total - decay_start)
 
 
+COMPLETE_RATE = 0.98
+"""An evaluation whose episodes weld every arc in at least this fraction is complete (the solved rule's 98 %)."""
+
+
 def contact_rate(metrics: Mapping[str, Any]) -> float:
     """The fraction of an evaluation's episodes that touched something: the worse of its obstacle and robot rates."""
     return max(1.0 - float(metrics["obstacle_free_rate"]), float(metrics["robot_collision_rate"]))
 
 
-def next_contact_multiplier(multiplier: float, rate: float, config: TrainConfig) -> float:
-    """λ after an evaluation whose contact rate was ``rate``: log λ += η (rate - c*), kept in [1/max, max].
+def next_contact_multiplier(multiplier: float, metrics: Mapping[str, Any], config: TrainConfig) -> float:
+    """λ after a training evaluation with ``metrics``: / e^η while it does not weld every arc, x e^η while it
+    does but touches too often, else as it was (solved: both hold); kept in [1/max, max].
 
-    Contacts are the solved rule's constraint, not a price: a Lagrange multiplier on them (as in constrained
-    RL, e.g. Tessler et al. 2019's reward-constrained policy optimisation) rises while the policy touches more
-    than c* and falls slowly while it touches less, so the weight of r_c against r_w and r_d (eq. 2) settles
-    where the policy just keeps clear, whatever the weights or the cell. In log space: a ratio, not a step.
+    Contacts are the solved rule's constraint, not a price: a multiplier on them (a Lagrange multiplier, as in
+    constrained RL, e.g. Tessler et al. 2019's reward-constrained policy optimisation) moves the weight of r_c
+    against r_w and r_d (eq. 2) to where the policy keeps clear and still welds, whatever the weights or the
+    cell. The task comes first: an untrained policy touches things because it cannot yet weld, and a
+    multiplier that rose on those contacts held the robots back (docs/learner.md, "Contacts as a constraint").
     """
+    step = config.contact_multiplier_step
+    if float(metrics["completion_rate"]) < COMPLETE_RATE:
+        multiplier /= math.exp(step)
+    elif contact_rate(metrics) > config.contact_rate_limit + 1e-9:  # 1 - 0.98 is 0.020000000000000018
+        multiplier *= math.exp(step)
     top = config.contact_multiplier_max
-    log = math.log(multiplier) + config.contact_constraint_lr * (rate - config.contact_constraint_target)
-    return float(min(max(math.exp(log), 1.0 / top), top))
+    return float(min(max(multiplier, 1.0 / top), top))
 
 
 def _episode_seed(seed: int, episode: int) -> int:
@@ -488,8 +498,8 @@ class Trainer:
         with self._interruptible():
             metrics = evaluate(self.eval_env, policy, self.config.eval_episodes, seed=EVAL_SEED).metrics
         self.pending_eval = False
-        if self.config.contact_constraint_lr > 0.0:
-            self.learner.contact_multiplier = next_contact_multiplier(self.learner.contact_multiplier, contact_rate(metrics), self.config)
+        if self.config.contact_multiplier_step > 0.0:
+            self.learner.contact_multiplier = next_contact_multiplier(self.learner.contact_multiplier, metrics, self.config)
         current = score(metrics)
         improved = self.best_score is None or current > self.best_score
         if improved:
@@ -511,7 +521,7 @@ class Trainer:
         metrics, improved = self.evaluate_now()
         for key in ("completion_rate", "obstacle_free_rate", "success_rate", "robot_contact_free_rate", "makespan_steps_censored_mean"):
             writer.add_scalar(f"eval/{key}", metrics[key], self.episode)
-        if self.config.contact_constraint_lr > 0.0:
+        if self.config.contact_multiplier_step > 0.0:
             writer.add_scalar("train/contact_multiplier", self.learner.contact_multiplier, self.episode)
         makespan = metrics["makespan_steps_mean"]
         bar.write(

@@ -23,7 +23,7 @@ CASES = {
     "matd3": dataclasses.replace(MATD3, target_noise_std=0.0),
     "paper (a minibatch per robot)": PAPER,
     "team reward, action penalty": dataclasses.replace(FAST, target_noise_std=0.0, shared_reward=True, actor_action_l2=0.1, reward_scale=0.5),
-    "contact multiplier": dataclasses.replace(MATD3, target_noise_std=0.0, contact_constraint_lr=1.0),
+    "contact multiplier": dataclasses.replace(MATD3, target_noise_std=0.0, contact_multiplier_step=0.5),
 }
 MULTIPLIER = {"contact multiplier": 2.5}
 """λ of the cases that set one (k3 r_c of the stored costs then weighs 2.5 times in the TD target)."""

@@ -248,34 +248,41 @@ def test_the_collision_part_of_every_reward_is_stored_beside_it(tmp_path, write_
     assert set(np.unique(costs)) <= {0.0, -1.0, -2.0}  # eq. (5): -1 per obstacle touched, -1 per robot
 
 
-def test_the_contact_multiplier_follows_the_contact_rate_in_log_space():
-    config = dataclasses.replace(TINY, contact_constraint_lr=2.0, contact_constraint_target=0.01, contact_multiplier_max=4.0)
-    assert next_contact_multiplier(1.0, 0.31, config) == pytest.approx(math.exp(2.0 * 0.30))  # 31 % touched: x 1.82
-    assert next_contact_multiplier(2.0, 0.0, config) == pytest.approx(2.0 * math.exp(-0.02))  # clean: slowly back
-    assert next_contact_multiplier(2.0, 0.01, config) == pytest.approx(2.0)  # at the target: unchanged
-    assert next_contact_multiplier(3.9, 1.0, config) == 4.0 and next_contact_multiplier(0.2505, 0.0, config) == 0.25
+def test_the_contact_multiplier_falls_until_it_welds_then_rises_with_contacts():
+    config = dataclasses.replace(TINY, contact_multiplier_step=0.5, contact_rate_limit=0.02, contact_multiplier_max=4.0)
+    up = math.exp(0.5)
+
+    def after(multiplier, obstacle_free, robot, completion):
+        metrics = {"obstacle_free_rate": obstacle_free, "robot_collision_rate": robot, "completion_rate": completion}
+        return next_contact_multiplier(multiplier, metrics, config)
+
+    assert after(2.0, 1.0, 0.0, 0.5) == pytest.approx(2.0 / up)  # half the episodes unfinished: down
+    assert after(2.0, 0.5, 0.5, 0.97) == pytest.approx(2.0 / up)  # unfinished, however much it touches
+    assert after(1.0, 0.9, 0.0, 1.0) == pytest.approx(up)  # welds, but 10 % touched an obstacle: up
+    assert after(1.0, 1.0, 0.03, 0.98) == pytest.approx(up)  # 3 % touched a robot
+    assert after(2.0, 0.98, 0.02, 0.98) == 2.0 and after(2.0, 1.0, 0.0, 1.0) == 2.0  # solved: it stays
+    assert after(3.9, 0.0, 1.0, 1.0) == 4.0 and after(0.26, 1.0, 0.0, 0.0) == 0.25  # within [1/4, 4]
     # The worse of the two rates the solved rule bounds.
     assert contact_rate({"obstacle_free_rate": 0.9, "robot_collision_rate": 0.05}) == pytest.approx(0.1)
     assert contact_rate({"obstacle_free_rate": 1.0, "robot_collision_rate": 0.2}) == pytest.approx(0.2)
-    with pytest.raises(OptionError, match="--contact-constraint-lr"):
-        dataclasses.replace(TINY, contact_constraint_lr=-1.0)
+    with pytest.raises(OptionError, match="--contact-multiplier-step"):
+        dataclasses.replace(TINY, contact_multiplier_step=-1.0)
     with pytest.raises(OptionError, match="--contact-multiplier-max"):
         dataclasses.replace(TINY, contact_multiplier_max=0.5)
 
 
 def test_the_multiplier_moves_with_each_evaluation_is_logged_and_resumes(tmp_path, write_scene):
     scene = str(write_scene(cell_xml(TWO_ROBOTS, TWO_ARCS, obstacles=[("obstacle_post", -0.5, -0.42, 0.05)])))
-    config = dataclasses.replace(TINY, episodes=6, contact_constraint_lr=1.0)
+    config = dataclasses.replace(TINY, episodes=6, contact_multiplier_step=0.5)
     straight = Trainer(config, scene, TASK, tmp_path / "straight", log=quiet)
     straight.train(progress=False)
     rows = list(csv.DictReader(open(tmp_path / "straight" / "eval.csv")))
-    # Each row's λ is the one before it moved by that evaluation's contact rate (robot_a starts touching the post).
+    # Each row's λ is the one before it moved by that evaluation (the short runs weld nothing: it falls).
     lam = 1.0
     for row in rows:
-        rate = max(1.0 - float(row["obstacle_free_rate"]), float(row["robot_collision_rate"]))
-        lam = next_contact_multiplier(lam, rate, config)
+        lam = next_contact_multiplier(lam, {k: float(row[k]) for k in ("obstacle_free_rate", "robot_collision_rate", "completion_rate")}, config)
         assert float(row["contact_multiplier"]) == pytest.approx(lam)
-    assert lam > 1.0 and straight.learner.contact_multiplier == pytest.approx(lam)
+    assert lam < 1.0 and straight.learner.contact_multiplier == pytest.approx(lam)
     assert load_checkpoint(tmp_path / "straight" / "checkpoints" / "latest.pt")["learner"]["contact_multiplier"] == pytest.approx(lam)
     # Resumed halfway, the run continues with its λ: the same episodes and evaluations as the straight run.
     Trainer(config, scene, TASK, tmp_path / "resumed", log=quiet).train(episodes=4, progress=False)
