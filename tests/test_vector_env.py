@@ -155,3 +155,19 @@ def test_follows_gymnasium_vector_conventions():
     assert venv.state().shape == (4, 3 * venv.obs_size)
     assert infos["_robot_arc"].all()
     venv.close()
+
+
+def test_collision_rewards_are_the_weighted_collision_part_of_each_reward():
+    venv = weldcell.vector_env("paper", num_envs=2, autoreset_mode="disabled", weights=(2.0, 0.5, 3.0), clearance_margin_m=0.5)
+    with pytest.raises(ActionError, match="collision_rewards before reset"):
+        venv.collision_rewards
+    venv.reset(seed=0)
+    rng = np.random.default_rng(0)
+    touched = False
+    for _ in range(20):
+        _, rewards, *_ = venv.step(rng.uniform(-1, 1, (2, 3, 2)).astype(np.float32))
+        terms = venv.cells.reward_terms
+        np.testing.assert_array_equal(venv.collision_rewards, 3.0 * terms["collision"])  # k3 r_c, eq. (2)
+        np.testing.assert_allclose(rewards - venv.collision_rewards, 2.0 * terms["weld"] + 0.5 * terms["distance"], atol=1e-12)
+        touched |= bool((venv.collision_rewards < 0).any())
+    assert touched  # a 0.5 m margin in the paper cell: r_c fires
