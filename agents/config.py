@@ -45,6 +45,18 @@ ALGOS = ("maddpg", "matd3")
 """Learning algorithms of ``--algo``; MATD3 is MADDPG with TD3's twin critics (and, in its preset, delay and smoothing)."""
 
 
+# The issue's solved rule on a checkpoint's evaluation metrics (agents.study judges by it; the trainer's
+# contact multiplier steers towards it).
+MIN_COMPLETION_RATE = 0.98
+"""Solved: every arc welded in at least this fraction of the episodes."""
+MIN_OBSTACLE_FREE_RATE = 0.98
+"""Solved: no obstacle touched in at least this fraction of the episodes."""
+MAX_ROBOT_COLLISION_RATE = 0.02
+"""Solved: robots touched each other in at most this fraction of the episodes."""
+RATE_TOLERANCE = 1e-9
+"""Rates are k / episodes: 98 of 100 must pass 0.98 whatever the float rounding of the mean (1 - 0.98 is 0.020000000000000018)."""
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything the MADDPG trainer needs, apart from the task and the scene."""
@@ -88,7 +100,7 @@ class TrainConfig:
     # --- contacts as a constraint (training only; the rewards logged and evaluated stay eq. 2's) ---
     contact_multiplier_step: float = 0.0
     """Step η of log λ, the contact multiplier that scales the collision part k3 r_c of every stored reward as it enters the TD target. After each training evaluation λ falls by e^η while it does not weld every arc in 98 % of its episodes (the task first), rises by e^η while it does but more than contact_rate_limit of them touched something, and stays once both hold; 0 keeps λ = 1 (off)."""
-    contact_rate_limit: float = 0.02
+    contact_rate_limit: float = MAX_ROBOT_COLLISION_RATE
     """The contact rate λ holds the evaluations to: a fraction of episodes with an obstacle or a robot touched (the solved rule's 2 %)."""
     contact_multiplier_max: float = 8.0
     """λ stays in [1/this, this]."""

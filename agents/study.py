@@ -41,6 +41,9 @@ from pathlib import Path
 from typing import Any
 
 import weldcell
+# The solved rule's thresholds live beside the learner's config, whose contact multiplier steers towards them.
+from agents.config import MAX_ROBOT_COLLISION_RATE, MIN_COMPLETION_RATE, MIN_OBSTACLE_FREE_RATE
+from agents.config import RATE_TOLERANCE as _RATE_TOLERANCE
 from weldcell.errors import CheckpointError, OptionError
 from weldcell.files import atomic_write
 
@@ -53,17 +56,8 @@ JUDGE_START_JITTER_M = 0.05
 JUDGE_NUM_ENVS = 25
 """Cells stepped side by side in a judgement (one batched actor call per step for all of them)."""
 
-MIN_COMPLETION_RATE = 0.98
-"""Solved: every arc welded in at least this fraction of the episodes."""
-MIN_OBSTACLE_FREE_RATE = 0.98
-"""Solved: no obstacle touched in at least this fraction of the episodes."""
-MAX_ROBOT_COLLISION_RATE = 0.02
-"""Solved: robots touched each other in at most this fraction of the episodes."""
 STABLE_SUCCESS_RATE = 0.90
 """Target for every policy judged after the first solved one: at least this success rate."""
-
-# Rates are k / episodes: 98 of 100 must pass 0.98 whatever the float rounding of the mean.
-_RATE_TOLERANCE = 1e-9
 
 CRITERIA = ("completion_rate", "obstacle_free_rate", "robot_collision_rate", "makespan_steps_mean")
 """The metrics the solved rule looks at, in the order :func:`failed_criteria` reports them."""

@@ -57,7 +57,7 @@ import torch
 import weldcell
 from agents.buffer import ReplayBuffer
 from agents.nstep import NStepWindow
-from agents.config import TrainConfig
+from agents.config import MIN_COMPLETION_RATE, RATE_TOLERANCE, TrainConfig
 from agents.maddpg import MADDPG, flushed_denormals, resolve_device, resolve_threads
 from agents.memory import available_memory_bytes, check_memory, estimate_memory  # noqa: F401  (re-exported)
 from agents.noise import GaussianNoise
@@ -139,10 +139,6 @@ def lr_factor(decay_start: int, episode: int, total: int) -> float:
     return (total - episode) / (total - decay_start)
 
 
-COMPLETE_RATE = 0.98
-"""An evaluation whose episodes weld every arc in at least this fraction is complete (the solved rule's 98 %)."""
-
-
 def contact_rate(metrics: Mapping[str, Any]) -> float:
     """The fraction of an evaluation's episodes that touched something: the worse of its obstacle and robot rates."""
     return max(1.0 - float(metrics["obstacle_free_rate"]), float(metrics["robot_collision_rate"]))
@@ -159,9 +155,9 @@ def next_contact_multiplier(multiplier: float, metrics: Mapping[str, Any], confi
     multiplier that rose on those contacts held the robots back (docs/learner.md, "Contacts as a constraint").
     """
     step = config.contact_multiplier_step
-    if float(metrics["completion_rate"]) < COMPLETE_RATE:
+    if float(metrics["completion_rate"]) < MIN_COMPLETION_RATE - RATE_TOLERANCE:  # the solved rule's 98 %
         multiplier /= math.exp(step)
-    elif contact_rate(metrics) > config.contact_rate_limit + 1e-9:  # 1 - 0.98 is 0.020000000000000018
+    elif contact_rate(metrics) > config.contact_rate_limit + RATE_TOLERANCE:
         multiplier *= math.exp(step)
     top = config.contact_multiplier_max
     return float(min(max(multiplier, 1.0 / top), top))
