@@ -43,6 +43,8 @@ def _plain(value: Any) -> str:
 
 ALGOS = ("maddpg", "matd3")
 """Learning algorithms of ``--algo``; MATD3 is MADDPG with TD3's twin critics (and, in its preset, delay and smoothing)."""
+DEMO_POLICIES = ("planner", "greedy")
+"""Scripted policies that can demonstrate (TrainConfig.demo_policy); random shows nothing an untrained actor does not."""
 
 
 # The issue's solved rule on a checkpoint's evaluation metrics (agents.study judges by it; the trainer's
@@ -130,6 +132,10 @@ class TrainConfig:
     """Episodes collected before the first update ("episodes before training starts")."""
     warmup_random_actions: bool = False
     """During warm-up act uniformly at random instead of with the (untrained) actor plus noise."""
+    demo_episodes: int = 0
+    """Episodes at the start of training driven by the scripted policy demo_policy plus the episode's noise instead of the actors, their transitions stored like any other (agents/demonstrations.py); rounds of B cells: a round that starts before this episode is all demonstrations. 0: none (the paper)."""
+    demo_policy: str = "planner"
+    """The scripted policy of the demo_episodes (weldcell.policies.make_policy): planner (the reference plan's tracker) or greedy."""
 
     # --- collection ---
     # Measured (2 shared cores) on the learning-test cell, tests/test_learning.py's config with an
@@ -192,6 +198,8 @@ class TrainConfig:
             "buffer_size": (self.buffer_size >= self.batch_size, f"at least --batch-size ({self.batch_size})"),
             "episodes": (self.episodes >= 0, "a whole number >= 0"),
             "warmup_episodes": (self.warmup_episodes >= 0, "a whole number >= 0"),
+            "demo_episodes": (self.demo_episodes >= 0, "a whole number >= 0 (0: no demonstrations)"),
+            "demo_policy": (self.demo_policy in DEMO_POLICIES, f"one of {', '.join(DEMO_POLICIES)}"),
             "noise_std_start": (self.noise_std_start >= 0.0, "a number >= 0"),
             "noise_std_end": (self.noise_std_end >= 0.0, "a number >= 0"),
             "noise_decay_episodes": (self.noise_decay_episodes >= 0, "a whole number >= 0"),

@@ -60,6 +60,7 @@ from agents.nstep import NStepWindow
 from agents.config import MIN_COMPLETION_RATE, RATE_TOLERANCE, TrainConfig
 from agents.maddpg import MADDPG, flushed_denormals, resolve_device, resolve_threads
 from agents.memory import available_memory_bytes, check_memory, estimate_memory  # noqa: F401  (re-exported)
+from agents.demonstrations import Demonstrator
 from agents.noise import GaussianNoise
 from agents.policy import MADDPGPolicy
 from agents.run_folder import EVAL_FIELDS, RunFolder, RunLock, metrics_fields, task_options_dict  # noqa: F401  (RunLock re-exported)
@@ -222,6 +223,8 @@ class Trainer:
             self.noise = GaussianNoise(
                 config.noise_std_start, config.noise_std_end, config.noise_decay_episodes, seed=seeds[1], correlation=config.noise_correlation
             )
+            # The scripted policy of the first demo_episodes (agents.demonstrations); None without.
+            self.demonstrator = Demonstrator(self.env, config.demo_policy) if config.demo_episodes > 0 else None
             self.episode = 0
             """Episodes completed."""
             self.env_steps = 0
@@ -285,6 +288,9 @@ class Trainer:
             dynamic_ncols=True,
             file=sys.stderr,
         )
+        if self.episode < cfg.demo_episodes:
+            self.log(f"demonstrations: episodes {self.episode + 1}-{cfg.demo_episodes} act with the {cfg.demo_policy} policy plus noise "
+                     "(--demo-episodes 0: none)")
         try:
             if self.pending_eval:  # cut short by the interrupt that ended the previous session
                 self._evaluate_and_report(writer, bar)
@@ -365,7 +371,9 @@ class Trainer:
         B = self.num_envs
         episodes = self.episode + np.arange(B)
         updating = self.episode >= cfg.warmup_episodes
-        random_rows = (episodes < cfg.warmup_episodes) & cfg.warmup_random_actions
+        # A round is demonstrations whole (its cells start their episodes together): one before demo_episodes.
+        demo_rows = np.full(B, self.episode < cfg.demo_episodes)
+        random_rows = (episodes < cfg.warmup_episodes) & cfg.warmup_random_actions & ~demo_rows
         sigmas = np.array([self.noise.std(int(k)) for k in episodes])
         self.noise.reset()  # line 2, for every episode of the round
         losses: list[dict[str, float]] = []
@@ -404,7 +412,7 @@ class Trainer:
             ends[id(result)] = (self.env_steps, self.learner.updates, len(losses))
 
         # Lines 3-9 in the one rollout loop: reset with each episode's seed, act (μ_i(o_i) + P_t), step.
-        explorer = _Explorer(lambda obs: self._act(obs, sigmas, random_rows))
+        explorer = _Explorer(lambda obs: self._act(obs, sigmas, random_rows, demo_rows))
         seeds = [_episode_seed(cfg.seed, int(k)) for k in episodes[:count]]
         results = run_episodes(self.env, explorer, seeds, on_transition=store_and_update, on_episode=ended)
         rows = []
@@ -432,20 +440,24 @@ class Trainer:
             })
         return rows
 
-    def _act(self, obs: np.ndarray, sigmas: np.ndarray, random_rows: np.ndarray) -> np.ndarray:
+    def _act(self, obs: np.ndarray, sigmas: np.ndarray, random_rows: np.ndarray, demo_rows: np.ndarray) -> np.ndarray:
         """Line 5 for every cell: observations (B, N, obs_dim) -> actions (B, N, act_dim) in [-1, 1].
 
-        One actor call for the whole batch, then the noise of each cell's
-        episode (σ per cell); cells in ``random_rows`` act uniformly at random
-        (warm-up with ``warmup_random_actions``).
+        One actor call for the whole batch (or the demonstrator's actions in
+        ``demo_rows``), then the noise of each cell's episode (σ per cell);
+        cells in ``random_rows`` act uniformly at random (warm-up with
+        ``warmup_random_actions``).
         """
         shape = (obs.shape[0], len(self.agents), self.act_dim)
         actions = np.zeros(shape, np.float32)
         if not random_rows.all():
-            with torch.no_grad():
-                # Robot i's actor takes the B cells' o_i as one batch: (N, B, obs_dim).
-                mu = self.learner.actors(torch.as_tensor(obs, device=self.device).transpose(0, 1))
-            mu = mu.transpose(0, 1).cpu().numpy()
+            if demo_rows.all():
+                mu = self.demonstrator.act(obs, demo_rows)
+            else:
+                with torch.no_grad():
+                    # Robot i's actor takes the B cells' o_i as one batch: (N, B, obs_dim).
+                    mu = self.learner.actors(torch.as_tensor(obs, device=self.device).transpose(0, 1))
+                mu = mu.transpose(0, 1).cpu().numpy()
             if np.any(sigmas > 0.0):
                 # GaussianNoise.__call__ with one σ per cell: the same draws, the same clip.
                 actions = np.clip(mu + sigmas[:, None, None] * self.noise.sample(shape), -1.0, 1.0).astype(np.float32)

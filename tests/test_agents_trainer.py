@@ -295,3 +295,46 @@ def test_the_multiplier_moves_with_each_evaluation_is_logged_and_resumes(tmp_pat
     off.train(progress=False)
     assert off.learner.contact_multiplier == 1.0
     assert {r["contact_multiplier"] for r in csv.DictReader(open(tmp_path / "off" / "eval.csv"))} == {"1.0"}
+
+
+def test_demonstration_episodes_are_the_scripted_policy_then_the_actors_take_over(tmp_path, scene):
+    # Without noise each demonstration is the scripted policy's own rollout from the same start, step for
+    # step (the same seeds as the run's episodes); the rows reach the buffer as the env applied them.
+    import weldcell
+    from agents.trainer import _episode_seed
+    from weldcell.policies import make_policy
+    from weldcell.rollout import run_episodes
+
+    config = dataclasses.replace(TINY, episodes=3, demo_episodes=2, warmup_episodes=2, noise_std_start=0.0, noise_std_end=0.0,
+                                 eval_every_episodes=0)
+    task = {**TASK, "time_limit_steps": 60}  # the scripted policies weld both arcs in 41-43 steps
+    env = weldcell.vector_env(scene, 1, autoreset_mode="disabled", **task)
+    for policy in ("planner", "greedy"):
+        trainer = Trainer(dataclasses.replace(config, demo_policy=policy), scene, task, tmp_path / policy, log=quiet)
+        trainer.train(progress=False)
+        rows = _rows(tmp_path / policy)
+        expected = run_episodes(env, make_policy(policy), [_episode_seed(config.seed, k) for k in range(3)])
+        for row, episode in zip(rows[:2], expected):
+            assert episode.completed and int(row["all_welded"]) == 1
+            assert int(row["steps"]) == episode.steps
+            assert float(row["path_length_m_total"]) == pytest.approx(sum(episode.path_length_m), rel=1e-9)
+        assert len(trainer.buffer) == expected[0].steps + expected[1].steps + int(rows[2]["steps"])
+        # Episode 3 is the actors': not the scripted policy's rollout of its start.
+        assert float(rows[2]["path_length_m_total"]) != pytest.approx(sum(expected[2].path_length_m), rel=1e-3)
+
+
+def test_demonstrations_need_a_scripted_policy_that_welds(tmp_path, scene, monkeypatch):
+    with pytest.raises(OptionError, match="--demo-policy"):
+        dataclasses.replace(TINY, demo_policy="random")
+    with pytest.raises(OptionError, match="--demo-episodes"):
+        dataclasses.replace(TINY, demo_episodes=-1)
+    # A scripted policy that breaks on a cell: one message naming the option, the cell and the way round it.
+    from weldcell.planning.tracking import PlannerPolicy
+
+    def broken(self, env):
+        raise ValueError("no plan")
+
+    monkeypatch.setattr(PlannerPolicy, "reset", broken)
+    trainer = Trainer(dataclasses.replace(TINY, demo_episodes=1), scene, TASK, tmp_path / "run", log=quiet)
+    with pytest.raises(OptionError, match=r"--demo-policy planner: it failed on .*\(ValueError: no plan\).*--demo-episodes 0"):
+        trainer.train(progress=False)
