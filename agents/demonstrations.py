@@ -8,8 +8,8 @@ which an untrained actor plus noise almost never shows it (learning from demonst
 DDPGfD, Vecerik et al. 2017, without its separate demonstration buffer or imitation loss). The
 actors are trained on these rows by the same DDPG loss as on every other row.
 
-The scripted policies read the cell through :class:`weldcell.rollout.CellView` (a read-only
-snapshot per step), as in evaluation; the learned policy never sees anything but its observations.
+The scripted policies run through :class:`weldcell.rollout.PerCellPolicies` and read the cell through a
+read-only snapshot per step, as in evaluation; the learned policy never sees anything but its observations.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 
 from weldcell.errors import OptionError
 from weldcell.policies import make_policy
-from weldcell.rollout import CellView
+from weldcell.rollout import PerCellPolicies
 
 
 class Demonstrator:
@@ -26,24 +26,17 @@ class Demonstrator:
 
     def __init__(self, env, policy: str) -> None:
         self.env, self.name = env, policy
-        self.policies = [make_policy(policy, seed=b) for b in range(env.num_envs)]
-        self.views: list[CellView | None] = [None] * env.num_envs
+        self.cells = PerCellPolicies(make_policy(policy), env)
 
-    def act(self, obs: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """Actions (B, N, 2) in [-1, 1] for the cells in ``rows`` (others 0), from observations (B, N, obs_dim)."""
-        actions = np.zeros((*obs.shape[:2], 2), np.float32)
-        steps = self.env.cells.steps
-        for b in np.flatnonzero(rows).tolist():
-            try:
-                if steps[b] == 0 or self.views[b] is None:  # a new episode in this cell: plan it afresh
-                    self.views[b] = CellView(self.env, b)
-                    self.policies[b].reset(self.views[b])
-                agents = self.views[b].possible_agents
-                chosen = self.policies[b].act(dict(zip(agents, obs[b])))
-            except Exception as error:  # a scripted policy's own failure: name it, and the way round it
-                raise OptionError(
-                    f"train option --demo-policy {self.name}: it failed on {self.env.scene_arg} ({type(error).__name__}: {error}); "
-                    "train without demonstrations (--demo-episodes 0) or with --demo-policy greedy"
-                ) from error
-            actions[b] = [chosen[a] for a in agents]
-        return actions
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (B, N, 2) in [-1, 1] for every cell, from observations (B, N, obs_dim)."""
+        try:
+            started = np.flatnonzero(self.env.cells.steps == 0)  # cells whose episode begins now: plan them afresh
+            if started.size:
+                self.cells.reset(started)
+            return self.cells.act(obs, np.ones(len(obs), bool)).astype(np.float32)
+        except Exception as error:  # a scripted policy's own failure: name it, and the way round it
+            raise OptionError(
+                f"train option --demo-policy {self.name}: it failed on {self.env.scene_arg} ({type(error).__name__}: {error}); "
+                "train without demonstrations (--demo-episodes 0) or with --demo-policy greedy"
+            ) from error

@@ -279,6 +279,9 @@ class Trainer:
         start_time, start_steps, start_updates = time.perf_counter(), self.env_steps, self.learner.updates
         self._session_start = start_time
         interrupted = False
+        if self.episode < cfg.demo_episodes:
+            self.log(f"demonstrations: episodes {self.episode + 1}-{cfg.demo_episodes} act with the {cfg.demo_policy} policy plus noise "
+                     "(--demo-episodes 0: none)")
         bar = tqdm(
             total=total,
             initial=min(self.episode, total),
@@ -288,9 +291,6 @@ class Trainer:
             dynamic_ncols=True,
             file=sys.stderr,
         )
-        if self.episode < cfg.demo_episodes:
-            self.log(f"demonstrations: episodes {self.episode + 1}-{cfg.demo_episodes} act with the {cfg.demo_policy} policy plus noise "
-                     "(--demo-episodes 0: none)")
         try:
             if self.pending_eval:  # cut short by the interrupt that ended the previous session
                 self._evaluate_and_report(writer, bar)
@@ -372,8 +372,8 @@ class Trainer:
         episodes = self.episode + np.arange(B)
         updating = self.episode >= cfg.warmup_episodes
         # A round is demonstrations whole (its cells start their episodes together): one before demo_episodes.
-        demo_rows = np.full(B, self.episode < cfg.demo_episodes)
-        random_rows = (episodes < cfg.warmup_episodes) & cfg.warmup_random_actions & ~demo_rows
+        demo_round = self.episode < cfg.demo_episodes
+        random_rows = (episodes < cfg.warmup_episodes) & cfg.warmup_random_actions & (not demo_round)
         sigmas = np.array([self.noise.std(int(k)) for k in episodes])
         self.noise.reset()  # line 2, for every episode of the round
         losses: list[dict[str, float]] = []
@@ -412,7 +412,7 @@ class Trainer:
             ends[id(result)] = (self.env_steps, self.learner.updates, len(losses))
 
         # Lines 3-9 in the one rollout loop: reset with each episode's seed, act (μ_i(o_i) + P_t), step.
-        explorer = _Explorer(lambda obs: self._act(obs, sigmas, random_rows, demo_rows))
+        explorer = _Explorer(lambda obs: self._act(obs, sigmas, random_rows, demo_round))
         seeds = [_episode_seed(cfg.seed, int(k)) for k in episodes[:count]]
         results = run_episodes(self.env, explorer, seeds, on_transition=store_and_update, on_episode=ended)
         rows = []
@@ -440,19 +440,19 @@ class Trainer:
             })
         return rows
 
-    def _act(self, obs: np.ndarray, sigmas: np.ndarray, random_rows: np.ndarray, demo_rows: np.ndarray) -> np.ndarray:
+    def _act(self, obs: np.ndarray, sigmas: np.ndarray, random_rows: np.ndarray, demo_round: bool) -> np.ndarray:
         """Line 5 for every cell: observations (B, N, obs_dim) -> actions (B, N, act_dim) in [-1, 1].
 
-        One actor call for the whole batch (or the demonstrator's actions in
-        ``demo_rows``), then the noise of each cell's episode (σ per cell);
-        cells in ``random_rows`` act uniformly at random (warm-up with
-        ``warmup_random_actions``).
+        One actor call for the whole batch (in a ``demo_round`` the
+        demonstrator's actions instead), then the noise of each cell's episode
+        (σ per cell); cells in ``random_rows`` act uniformly at random (warm-up
+        with ``warmup_random_actions``).
         """
         shape = (obs.shape[0], len(self.agents), self.act_dim)
         actions = np.zeros(shape, np.float32)
         if not random_rows.all():
-            if demo_rows.all():
-                mu = self.demonstrator.act(obs, demo_rows)
+            if demo_round:
+                mu = self.demonstrator.act(obs)
             else:
                 with torch.no_grad():
                     # Robot i's actor takes the B cells' o_i as one batch: (N, B, obs_dim).

@@ -123,8 +123,13 @@ class CellView:
         return self._space
 
 
-class _PerCell:
-    """A per-cell Policy run in every sub-environment: one copy each (the first is the policy itself)."""
+class PerCellPolicies:
+    """A per-cell Policy run in every sub-environment: one copy each (the first is the policy itself).
+
+    ``reset(cells)`` starts the episodes of those sub-environments (each copy reads its cell through a
+    :class:`CellView`), ``act(observations, active)`` -> (B, N, 2) actions, zero where not active. The
+    rollout loop runs scripted policies through it, and so does the trainer's demonstrator (agents/).
+    """
 
     def __init__(self, policy: Any, env: WeldVectorEnv) -> None:
         self.policies = [policy] + [copy.deepcopy(policy) for _ in range(env.num_envs - 1)]
@@ -188,7 +193,7 @@ def run_episodes(
     if env.autoreset_mode is not AutoresetMode.DISABLED:
         raise OptionError("run_episodes needs a vector env with autoreset_mode='disabled' (it resets each episode with its own seed)")
     B, n = env.num_envs, env.n_robots
-    acting = _Batched(policy, env) if hasattr(policy, "act_batch") else _PerCell(policy, env)
+    acting = _Batched(policy, env) if hasattr(policy, "act_batch") else PerCellPolicies(policy, env)
     seeds = list(seeds)
     episode = np.full(B, -1)  # index into seeds of each sub-environment's episode, -1: idle
     returns = np.zeros((B, n))
