@@ -27,9 +27,9 @@ from weldcell.errors import CheckpointError
 
 
 _MASKS = ("acting", "next_acting")
-_OPTIONAL = (*_MASKS, "horizon", "costs")
+_OPTIONAL = (*_MASKS, "horizon", "costs", "demo", "expert")
 """Fields a buffer saved before they existed lacks; each defaults to ones (every action applied, one-step returns),
-``costs`` to zeros (no contact cost stored)."""
+``costs``, ``demo`` and ``expert`` to zeros (no contact cost stored, no demonstration rows)."""
 
 
 @dataclass
@@ -58,6 +58,11 @@ class Batch:
     costs: torch.Tensor | None = None
     """The collision part k3 r_c of ``rewards`` (eq. 5 weighted; summed like it over the horizon), shape (S, N),
     default all 0: the contact multiplier (``TrainConfig.contact_multiplier_step``) rescales it at update time."""
+    demo: torch.Tensor | None = None
+    """1.0 where the row comes from a demonstration episode (``TrainConfig.demo_episodes``), shape (S,), default all 0."""
+    expert: torch.Tensor | None = None
+    """The demonstrator's own action at x, before the episode's noise (zero in other rows), shape (S, N, act_dim),
+    default all 0: the target of the behaviour-cloning term (``TrainConfig.demo_bc_weight``)."""
 
     def __post_init__(self) -> None:
         for name in _MASKS:
@@ -67,12 +72,16 @@ class Batch:
             self.horizon = torch.ones_like(self.terminated)
         if self.costs is None:
             self.costs = torch.zeros_like(self.rewards)
+        if self.demo is None:
+            self.demo = torch.zeros_like(self.terminated)
+        if self.expert is None:
+            self.expert = torch.zeros_like(self.actions)
 
 
 class ReplayBuffer:
-    """Fixed-size ring buffer of (x, a, r, x', terminated, truncated, acting, next_acting, horizon, costs)."""
+    """Fixed-size ring buffer of (x, a, r, x', terminated, truncated, acting, next_acting, horizon, costs, demo, expert)."""
 
-    _FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated", "acting", "next_acting", "horizon", "costs")
+    _FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated", "acting", "next_acting", "horizon", "costs", "demo", "expert")
 
     def __init__(self, capacity: int, n_agents: int, obs_dim: int, act_dim: int, seed: int | np.random.SeedSequence | None = None) -> None:
         self.capacity = int(capacity)
@@ -87,6 +96,8 @@ class ReplayBuffer:
         self.next_acting = np.ones((capacity, n_agents), np.float32)
         self.horizon = np.ones(capacity, np.float32)
         self.costs = np.zeros((capacity, n_agents), np.float32)
+        self.demo = np.zeros(capacity, np.float32)
+        self.expert = np.zeros((capacity, n_agents, act_dim), np.float32)
         self.position = 0
         """Row the next transition is written to."""
         self.size = 0
@@ -125,13 +136,17 @@ class ReplayBuffer:
         next_acting: np.ndarray | None = None,
         horizon: np.ndarray | None = None,
         costs: np.ndarray | None = None,
+        demo: np.ndarray | None = None,
+        expert: np.ndarray | None = None,
     ) -> None:
-        """Store K joint transitions in order: (K, N, obs_dim), (K, N, act_dim), (K, N), (K, N, obs_dim), (K,), (K,), (K, N), (K, N), (K,), (K, N).
+        """Store K joint transitions in order: (K, N, obs_dim), (K, N, act_dim), (K, N), (K, N, obs_dim), (K,), (K,), (K, N), (K, N), (K,), (K, N),
+        (K,), (K, N, act_dim).
 
         ``acting`` marks the robots whose action the env applied, ``next_acting``
         those whose next action it will apply (default: every robot); ``horizon``
         is each row's number of steps from x to x' (default 1; see :class:`Batch`);
-        ``costs`` the collision part of ``rewards`` (default 0).
+        ``costs`` the collision part of ``rewards`` (default 0); ``demo`` marks the
+        rows of demonstration episodes and ``expert`` holds their demonstrator's actions (default 0).
 
         One fancy-indexed write per field; rows wrap around the ring, and of more
         than ``capacity`` rows only the last ``capacity`` stay (as K single adds would leave it).
@@ -142,9 +157,12 @@ class ReplayBuffer:
         next_acting = everyone if next_acting is None else next_acting
         horizon = np.ones(k, np.float32) if horizon is None else horizon
         costs = np.zeros((k, self.n_agents), np.float32) if costs is None else costs
-        fields = (obs, actions, rewards, next_obs, terminated, truncated, acting, next_acting, horizon, costs)
+        demo = np.zeros(k, np.float32) if demo is None else demo
+        expert = np.zeros((k, *self.actions.shape[1:]), np.float32) if expert is None else expert
+        fields = (obs, actions, rewards, next_obs, terminated, truncated, acting, next_acting, horizon, costs, demo, expert)
         mask = self.acting.shape[1:]
-        shapes = (self.obs.shape[1:], self.actions.shape[1:], self.rewards.shape[1:], self.next_obs.shape[1:], (), (), mask, mask, (), mask)
+        shapes = (self.obs.shape[1:], self.actions.shape[1:], self.rewards.shape[1:], self.next_obs.shape[1:], (), (), mask, mask, (), mask,
+                  (), self.actions.shape[1:])
         for name, values, shape in zip(self._FIELDS, fields, shapes):
             if np.shape(values) != (k, *shape):
                 raise ValueError(f"replay buffer add_batch: {name} has shape {np.shape(values)}, expected {(k, *shape)}")
@@ -254,13 +272,16 @@ class ReplayBuffer:
         """
         try:
             with np.load(path, allow_pickle=False) as data:
-                # Reads and CRC-checks every array; a buffer saved before the masks (or the horizon, or the costs)
-                # existed counts every action as applied (every row as a one-step transition, with no cost).
+                # Reads and CRC-checks every array; a buffer saved before the masks (or the horizon, the costs, the
+                # demonstration marks) existed counts every action as applied (every row as a one-step transition,
+                # with no cost, from no demonstration).
                 arrays = {name: data[name] for name in self._FIELDS if name in data.files or name not in _OPTIONAL}
                 for name in _MASKS:
                     arrays.setdefault(name, np.ones(arrays["rewards"].shape, np.float32))
                 arrays.setdefault("horizon", np.ones(arrays["terminated"].shape, np.float32))
                 arrays.setdefault("costs", np.zeros(arrays["rewards"].shape, np.float32))
+                arrays.setdefault("demo", np.zeros(arrays["terminated"].shape, np.float32))
+                arrays.setdefault("expert", np.zeros(arrays["actions"].shape, np.float32))
                 rng_state = str(data["rng"])
                 generation = str(data["generation"]) if "generation" in data.files else None
                 position = int(data["position"]) if "position" in data.files else None

@@ -136,6 +136,8 @@ class TrainConfig:
     """Episodes at the start of training driven by the scripted policy demo_policy plus the episode's noise instead of the actors, their transitions stored like any other (agents/demonstrations.py); rounds of B cells: a round that starts before this episode is all demonstrations. 0: none (the paper)."""
     demo_policy: str = "planner"
     """The scripted policy of the demo_episodes (weldcell.policies.make_policy): planner (the reference plan's tracker) or greedy."""
+    demo_bc_weight: float = 0.0
+    """λ_BC: weight of a behaviour-cloning term in the actor loss on the demonstration rows, λ_BC mean|Q| (μ_i(o_i) - a_demo)², kept only where the critic values the demonstrator's action above the actor's (Nair et al. 2018's Q-filter); 0 is off (agents/demonstrations.py)."""
 
     # --- collection ---
     # Measured (2 shared cores) on the learning-test cell, tests/test_learning.py's config with an
@@ -200,6 +202,8 @@ class TrainConfig:
             "warmup_episodes": (self.warmup_episodes >= 0, "a whole number >= 0"),
             "demo_episodes": (self.demo_episodes >= 0, "a whole number >= 0 (0: no demonstrations)"),
             "demo_policy": (self.demo_policy in DEMO_POLICIES, f"one of {', '.join(DEMO_POLICIES)}"),
+            "demo_bc_weight": (self.demo_bc_weight >= 0.0 and (self.demo_bc_weight == 0.0 or self.demo_episodes > 0),
+                               "a number >= 0, and > 0 only with --demo-episodes > 0 (it clones the demonstrations)"),
             "noise_std_start": (self.noise_std_start >= 0.0, "a number >= 0"),
             "noise_std_end": (self.noise_std_end >= 0.0, "a number >= 0"),
             "noise_decay_episodes": (self.noise_decay_episodes >= 0, "a whole number >= 0"),

@@ -250,7 +250,25 @@ class MADDPG:
         loss = -(q * acting).sum(dim=1) / count
         if self.config.actor_action_l2 > 0.0:
             loss = loss + self.config.actor_action_l2 * (pre.pow(2).mean(dim=2) * acting).sum(dim=1) / count
+        if self.config.demo_bc_weight > 0.0:
+            loss = loss + self._cloning_loss(b, pre, q, acting, count)
         return loss
+
+    def _cloning_loss(self, b: Batch, pre: torch.Tensor, q: torch.Tensor, acting: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
+        """λ_BC mean|Q| mean_j keep_j (μ_i(o_i^j) - a_demo,i^j)² for every robot i -> (N,) (``demo_bc_weight``).
+
+        keep_j: row j is a demonstration's, robot i acted, and Q_i1 values the demonstrator's action above
+        μ_i(o_i) (Nair et al. 2018's Q-filter), so the actor is pulled to the demonstrations only where
+        its critic does not already prefer its own action. mean|Q| (as in TD3+BC) makes λ_BC unitless.
+        """
+        expert = self._own(b.expert)  # (N, S, act_dim)
+        with torch.no_grad():
+            actions = torch.where(self._own_slot, expert.unsqueeze(2), b.actions)
+            q_expert = self.critics(b.obs.flatten(2), actions.flatten(2), heads=1)[0]
+            keep = b.demo.expand(self.n_agents, -1) * acting * (q_expert > q).to(q.dtype)
+            scale = (q.abs() * acting).sum(dim=1) / count
+        cloning = (torch.tanh(pre) - expert).pow(2).sum(dim=2)
+        return self.config.demo_bc_weight * scale * (cloning * keep).sum(dim=1) / count
 
     @torch.no_grad()
     def target_actions(self, next_obs: torch.Tensor, next_acting: torch.Tensor | None = None) -> torch.Tensor:

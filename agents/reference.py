@@ -82,6 +82,14 @@ class ReferenceLearner:
         loss = -(q * acting).sum() / count
         if self.config.actor_action_l2 > 0.0:
             loss = loss + self.config.actor_action_l2 * (pre.pow(2).mean(dim=1) * acting).sum() / count
+        if self.config.demo_bc_weight > 0.0:  # behaviour cloning on demonstration rows, behind the Q-filter
+            expert = [b.expert[:, i] if k == i else b.actions[:, k] for k in range(self.n_agents)]
+            with torch.no_grad():
+                q_expert = self.critics[i][0](torch.cat([b.obs.flatten(1), torch.cat(expert, dim=1)], dim=1)).squeeze(-1)
+                keep = b.demo * acting * (q_expert > q).to(q.dtype)
+                scale = (q.abs() * acting).sum() / count
+            cloning = ((torch.tanh(pre) - b.expert[:, i]) ** 2).sum(dim=1)
+            loss = loss + self.config.demo_bc_weight * scale * (cloning * keep).sum() / count
         return loss
 
     def gradients(self, loss: torch.Tensor, networks: Sequence[nn.Module]) -> list[torch.Tensor]:

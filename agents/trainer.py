@@ -225,6 +225,7 @@ class Trainer:
             )
             # The scripted policy of the first demo_episodes (agents.demonstrations); None without.
             self.demonstrator = Demonstrator(self.env, config.demo_policy) if config.demo_episodes > 0 else None
+            self._expert = np.zeros((self.num_envs, n, self.act_dim), np.float32)  # its last actions, before the noise
             self.episode = 0
             """Episodes completed."""
             self.env_steps = 0
@@ -388,17 +389,23 @@ class Trainer:
             applied = self.env.applied_actions.astype(np.float32)
             acting, next_acting = (~self.env.ignored_actions).astype(np.float32), (~self.env.welding).astype(np.float32)
             cost = self.env.collision_rewards.astype(np.float32)  # k3 r_c, stored beside r for the contact constraint
+            # A demonstration row keeps the demonstrator's own action beside the applied one (the cloning target).
+            expert = self._expert if demo_round else np.zeros_like(applied)
             if window is None:
                 self.buffer.add_batch(
                     obs[live], applied[live], reward[live], next_obs[live], terminated[live], truncated[live], acting[live], next_acting[live],
                     None, cost[live],  # a one-step row's horizon: 1
+                    np.full(int(live.sum()), float(demo_round), np.float32), expert[live],
                 )  # line 8
             else:  # n-step rows: a step is stored once its n-th successor (or its episode's end) is seen
-                # r and k3 r_c as two channels of one reward: each is summed over the horizon the same way.
+                # r and k3 r_c as two channels of one reward: each is summed over the horizon the same way; the
+                # applied and the demonstrator's actions as the two halves of one action, both taken at x_t.
                 o, a, both, o2, term, trunc, act, next_act, h = window.push(
-                    obs, applied, np.stack([reward, cost], axis=-1), next_obs, terminated, truncated, acting, next_acting, live
+                    obs, np.concatenate([applied, expert], axis=-1), np.stack([reward, cost], axis=-1), next_obs, terminated, truncated,
+                    acting, next_acting, live,
                 )
-                self.buffer.add_batch(o, a, both[..., 0], o2, term, trunc, act, next_act, h, both[..., 1])
+                self.buffer.add_batch(o, a[..., : self.act_dim], both[..., 0], o2, term, trunc, act, next_act, h, both[..., 1],
+                                      np.full(len(o), float(demo_round), np.float32), a[..., self.act_dim :])
             before = self.env_steps
             self.env_steps += int(live.sum())
             due = self.env_steps // cfg.update_every_steps - before // cfg.update_every_steps
@@ -452,7 +459,7 @@ class Trainer:
         actions = np.zeros(shape, np.float32)
         if not random_rows.all():
             if demo_round:
-                mu = self.demonstrator.act(obs)
+                mu = self._expert = self.demonstrator.act(obs)
             else:
                 with torch.no_grad():
                     # Robot i's actor takes the B cells' o_i as one batch: (N, B, obs_dim).

@@ -130,3 +130,32 @@ def test_costs_are_stored_sampled_saved_and_an_old_buffer_has_none(tmp_path):
     old = ReplayBuffer(10, 2, 1, 2, seed=0)
     old.load(tmp_path / "old.npz")
     np.testing.assert_array_equal(old.costs[:6], 0.0)
+
+
+def test_demonstration_rows_keep_their_mark_and_expert_actions_through_save_and_an_old_buffer_has_none(tmp_path):
+    buffer = ReplayBuffer(10, 2, 1, 2, seed=0)
+    obs, actions, flags = np.zeros((3, 2, 1), np.float32), np.zeros((3, 2, 2), np.float32), np.zeros(3)
+    expert = np.arange(12, dtype=np.float32).reshape(3, 2, 2) / 12.0
+    buffer.add_batch(obs, actions, np.ones((3, 2), np.float32), obs, flags, flags, demo=np.ones(3, np.float32), expert=expert)
+    buffer.add_batch(obs, actions, np.ones((3, 2), np.float32), obs, flags, flags)  # an actor episode's rows
+    np.testing.assert_array_equal(buffer.demo[:6], [1, 1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(buffer.expert[3:6], 0.0)
+    batch = buffer.sample(60)
+    # every sampled demonstration row carries its own expert action, every other row none
+    demo_rows = batch.demo.numpy() == 1.0
+    assert 0 < demo_rows.sum() < 60
+    assert {tuple(r) for r in batch.expert.numpy()[demo_rows].reshape(-1, 4).tolist()} <= {tuple(r) for r in expert.reshape(3, 4).tolist()}
+    np.testing.assert_array_equal(batch.expert.numpy()[~demo_rows], 0.0)
+    with pytest.raises(ValueError, match="expert has shape"):
+        buffer.add_batch(obs, actions, np.ones((3, 2), np.float32), obs, flags, flags, expert=np.zeros((3, 2), np.float32))
+    buffer.save(tmp_path / "b.npz")
+    loaded = ReplayBuffer(10, 2, 1, 2, seed=0)
+    loaded.load(tmp_path / "b.npz")
+    np.testing.assert_array_equal(loaded.expert[:3], expert)
+    np.testing.assert_array_equal(loaded.demo[:6], [1, 1, 1, 0, 0, 0])
+    with np.load(tmp_path / "b.npz") as data:  # a buffer written before demonstrations were marked
+        np.savez(tmp_path / "old.npz", **{k: data[k] for k in data.files if k not in ("demo", "expert")})
+    old = ReplayBuffer(10, 2, 1, 2, seed=0)
+    old.load(tmp_path / "old.npz")
+    np.testing.assert_array_equal(old.demo[:6], 0.0)
+    np.testing.assert_array_equal(old.expert[:6], 0.0)

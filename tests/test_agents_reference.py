@@ -24,6 +24,7 @@ CASES = {
     "paper (a minibatch per robot)": PAPER,
     "team reward, action penalty": dataclasses.replace(FAST, target_noise_std=0.0, shared_reward=True, actor_action_l2=0.1, reward_scale=0.5),
     "contact multiplier": dataclasses.replace(MATD3, target_noise_std=0.0, contact_multiplier_step=0.5),
+    "demonstration cloning": dataclasses.replace(MATD3, target_noise_std=0.0, demo_episodes=20, demo_bc_weight=2.0),
 }
 MULTIPLIER = {"contact multiplier": 2.5}
 """λ of the cases that set one (k3 r_c of the stored costs then weighs 2.5 times in the TD target)."""
@@ -42,6 +43,8 @@ def _batch(seed: int) -> Batch:
         acting=(torch.rand(S, N, **f64) < 0.7).double(),
         next_acting=(torch.rand(S, N, **f64) < 0.7).double(),
         costs=-(torch.rand(S, N, **f64) < 0.2).double(),
+        demo=(torch.rand(S, **f64) < 0.6).double(),
+        expert=torch.rand(S, N, ACT, **f64) * 2 - 1,
     )
 
 
@@ -111,6 +114,30 @@ def test_a_welding_robots_samples_give_its_actor_no_gradient():
     b.acting[3, 1] = 1.0  # one sample where it acted: only that one counts
     one = Batch(*(getattr(b, f)[3:4] for f in Batch.__dataclass_fields__))
     torch.testing.assert_close(learner.actor_losses(learner._stack(b))[1], learner.actor_losses(learner._stack(one))[1])
+
+
+def test_cloning_pulls_only_demonstration_rows_the_critic_prefers():
+    # The Q-filter: the cloning term counts the demonstration rows (where robot i acted) in which
+    # Q_i1(x, a_demo) > Q_i1(x, μ(o)); on this batch some rows pass and some do not, so the check is real.
+    config = CASES["demonstration cloning"]
+    learner = _learner(config)
+    b = learner._stack(_batch(0))
+    plain = _learner(dataclasses.replace(config, demo_bc_weight=0.0))
+    extra = learner.actor_losses(b) - plain.actor_losses(b)  # the same weights (seed 0): only the cloning term differs
+    pre = learner.actors.pre_activation(learner._own(b.obs))
+    mu = torch.where(learner._own_slot, torch.tanh(pre).unsqueeze(2), b.actions)
+    demo = torch.where(learner._own_slot, learner._own(b.expert).unsqueeze(2), b.actions)
+    q_mu = learner.critics(b.obs.flatten(2), mu.flatten(2), heads=1)[0]
+    q_demo = learner.critics(b.obs.flatten(2), demo.flatten(2), heads=1)[0]
+    acting = learner._own(b.acting)
+    passed = b.demo.expand(N, -1) * acting * (q_demo > q_mu)
+    assert 0 < passed.sum() < (b.demo.expand(N, -1) * acting).sum()
+    count = acting.sum(dim=1)
+    by_hand = 2.0 * (q_mu.abs() * acting).sum(dim=1) / count * (((torch.tanh(pre) - learner._own(b.expert)) ** 2).sum(dim=2) * passed).sum(dim=1) / count
+    torch.testing.assert_close(extra, by_hand, rtol=1e-10, atol=1e-12)
+    assert torch.all(extra >= 0) and torch.any(extra > 0)
+    no_demo = Batch(**{**{f: getattr(b, f) for f in Batch.__dataclass_fields__}, "demo": torch.zeros_like(b.demo)})
+    torch.testing.assert_close(learner.actor_losses(no_demo), plain.actor_losses(no_demo))
 
 
 def test_matd3_target_smoothing_by_hand():

@@ -309,8 +309,8 @@ def test_demonstration_episodes_are_the_scripted_policy_then_the_actors_take_ove
                                  eval_every_episodes=0)
     task = {**TASK, "time_limit_steps": 60}  # the scripted policies weld both arcs in 41-43 steps
     env = weldcell.vector_env(scene, 1, autoreset_mode="disabled", **task)
-    for policy in ("planner", "greedy"):
-        trainer = Trainer(dataclasses.replace(config, demo_policy=policy), scene, task, tmp_path / policy, log=quiet)
+    for policy, n_step in (("planner", 1), ("greedy", 3)):  # one-step rows, and n-step rows through the window
+        trainer = Trainer(dataclasses.replace(config, demo_policy=policy, n_step=n_step), scene, task, tmp_path / policy, log=quiet)
         trainer.train(progress=False)
         rows = _rows(tmp_path / policy)
         expected = run_episodes(env, make_policy(policy), [_episode_seed(config.seed, k) for k in range(3)])
@@ -318,7 +318,15 @@ def test_demonstration_episodes_are_the_scripted_policy_then_the_actors_take_ove
             assert episode.completed and int(row["all_welded"]) == 1
             assert int(row["steps"]) == episode.steps
             assert float(row["path_length_m_total"]) == pytest.approx(sum(episode.path_length_m), rel=1e-9)
-        assert len(trainer.buffer) == expected[0].steps + expected[1].steps + int(rows[2]["steps"])
+        demo_rows = expected[0].steps + expected[1].steps
+        assert len(trainer.buffer) == demo_rows + int(rows[2]["steps"])
+        # The demonstration rows are marked and keep the scripted policy's action as the cloning target
+        # (without noise, the action the env applied wherever the robot was not welding); the actors' are not.
+        b = trainer.buffer
+        np.testing.assert_array_equal(b.demo[: len(b)], [1.0] * demo_rows + [0.0] * int(rows[2]["steps"]))
+        acting = b.acting[:demo_rows, :, None] == 1.0
+        np.testing.assert_allclose(np.where(acting, b.expert[:demo_rows], 0.0), b.actions[:demo_rows], atol=1e-7)
+        assert np.abs(b.expert[:demo_rows]).max() > 0.5 and not b.expert[demo_rows : len(b)].any()
         # Episode 3 is the actors': not the scripted policy's rollout of its start.
         assert float(rows[2]["path_length_m_total"]) != pytest.approx(sum(expected[2].path_length_m), rel=1e-3)
 
@@ -326,6 +334,8 @@ def test_demonstration_episodes_are_the_scripted_policy_then_the_actors_take_ove
 def test_demonstrations_need_a_scripted_policy_that_welds(tmp_path, scene, monkeypatch):
     with pytest.raises(OptionError, match="--demo-policy"):
         dataclasses.replace(TINY, demo_policy="random")
+    with pytest.raises(OptionError, match="--demo-bc-weight.*--demo-episodes"):
+        dataclasses.replace(TINY, demo_bc_weight=1.0)  # cloning with nothing to clone
     with pytest.raises(OptionError, match="--demo-episodes"):
         dataclasses.replace(TINY, demo_episodes=-1)
     # A scripted policy that breaks on a cell: one message naming the option, the cell and the way round it.
