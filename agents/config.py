@@ -337,7 +337,12 @@ FAST = dataclasses.replace(
 # the planner's path (1.01-1.54x); 2 finals drifted to greedy's way and miss it (105.2, 104.9 against
 # 104.7), so the final is solved in 8 of 10 (10 of 10 without). On the collision weight set (1,1,5), whose
 # robots had learned to wait (0 of 2 seeds), seed 0 is solved, best and final (docs/results.md, "Demonstrations").
-MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.002, lr_decay_start=200,
+# Its averaged policy moves 4x slower than at first (τ̄ 0.0005 per actor step, about 75 episodes on paper,
+# not 0.002), with the shared welding reward in training (MATD3_TRAIN_TASK): with the shared reward alone
+# the early policies dipped after the first solved one (5 of 10 seeds held >= 90 %); with both, over 10
+# seeds on paper (2026-12-22), best and final solved in 10 of 10 and every seed held (>= 97 %), time to
+# solve median 2.9 min, at most 3.6 (docs/results.md, "The slower average with the shared welding reward").
+MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.0005, lr_decay_start=200,
                             noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=20)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
@@ -376,6 +381,11 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # was solved in 10 of 10 (docs/results.md, "A longer horizon with r_c x 4").
     "collision_penalty_scale": 4.0,
     "keep_off_seams": True,
+    # r_w (eq. 3) paid as the team's mean: with each robot paid for its own welding, greedy's assignment is
+    # what one robot gains alone, and 2 of 10 finals drifted back to it after the demonstrations had shown
+    # the planner's (105.2, 104.9 steps against greedy's 104.7); shared, every final of 10 seeds welds the
+    # planner's way (docs/results.md, "Demonstrations"; with MATD3's τ̄ 0.0005, above).
+    "welding_reward_sharing": 1.0,
 })
 
 TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": MATD3_TRAIN_TASK}
