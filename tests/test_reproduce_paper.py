@@ -1,4 +1,4 @@
-"""scripts/reproduce_paper.py: cached references are found for runs copied from another --out."""
+"""scripts/reproduce_paper.py: cached references, kept sections, and the layouts part's episodes."""
 
 from __future__ import annotations
 
@@ -70,3 +70,17 @@ def test_a_variant_study_names_its_flags_in_its_session_line(tmp_path):
     assert "Over the preset" not in module.session_line(tmp_path, "seeds", [{**run, **own}])
     mixed = {**own, "train_task": {**own["train_task"], "clearance_margin_m": 0.07}}
     assert "Over the preset: `--train-task clearance_margin_m=0.07`." in module.session_line(tmp_path, "seeds", [{**run, **mixed}])
+
+
+def test_generated_layouts_train_the_preset_unchanged():
+    """The layouts part's "no tuning": each cell trains the preset's own episodes, whatever the budget."""
+    import argparse
+
+    from agents.config import get_preset
+
+    module = _module()
+    for preset in ("matd3", "fast"):
+        for minutes in (5.0, 10.0, 30.0):
+            args = argparse.Namespace(episodes=None, preset=preset, layout_minutes=minutes)
+            assert module.layout_episodes(args) == get_preset(preset).episodes
+    assert module.layout_episodes(argparse.Namespace(episodes=7, preset="matd3", layout_minutes=10.0)) == 7  # smoke tests
