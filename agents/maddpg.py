@@ -241,8 +241,7 @@ class MADDPG:
         so robot i's loss reaches no actor but its own.
         """
         pre = self.actors.pre_activation(self._own(b.obs))  # (N, S, act_dim)
-        actions = torch.where(self._own_slot, torch.tanh(pre).unsqueeze(2), b.actions)  # (N, S, N, act_dim)
-        q = self.critics(b.obs.flatten(2), actions.flatten(2), heads=1)[0]  # the first head only, (N, S)
+        q = self._first_q_with_own(b, torch.tanh(pre))
         # A welding robot's action is ignored by the env: those samples carry no gradient for its actor
         # (neither through Q nor through the pre-tanh penalty).
         acting = self._own(b.acting)
@@ -263,12 +262,16 @@ class MADDPG:
         """
         expert = self._own(b.expert)  # (N, S, act_dim)
         with torch.no_grad():
-            actions = torch.where(self._own_slot, expert.unsqueeze(2), b.actions)
-            q_expert = self.critics(b.obs.flatten(2), actions.flatten(2), heads=1)[0]
+            q_expert = self._first_q_with_own(b, expert)
             keep = b.demo.expand(self.n_agents, -1) * acting * (q_expert > q).to(q.dtype)
             scale = (q.abs() * acting).sum(dim=1) / count
         cloning = (torch.tanh(pre) - expert).pow(2).sum(dim=2)
         return self.config.demo_bc_weight * scale * (cloning * keep).sum(dim=1) / count
+
+    def _first_q_with_own(self, b: Batch, own: torch.Tensor) -> torch.Tensor:
+        """Q_i1(x, a_1..own_i..a_N) for every robot i -> (N, S): only a_i is replaced, by own (N, S, act_dim)."""
+        actions = torch.where(self._own_slot, own.unsqueeze(2), b.actions)  # (N, S, N, act_dim)
+        return self.critics(b.obs.flatten(2), actions.flatten(2), heads=1)[0]  # the first head only
 
     @torch.no_grad()
     def target_actions(self, next_obs: torch.Tensor, next_acting: torch.Tensor | None = None) -> torch.Tensor:

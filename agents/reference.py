@@ -74,23 +74,25 @@ class ReferenceLearner:
     def actor_loss(self, i: int, b: Batch) -> torch.Tensor:
         """-mean_j Q_i1(x^j, a_1^j..μ_i(o_i^j)..a_N^j) over the samples where robot i acted (lines 14-15)."""
         pre = self.actors[i](b.obs[:, i])
-        actions = [torch.tanh(pre) if k == i else b.actions[:, k] for k in range(self.n_agents)]
-        xa = torch.cat([b.obs.flatten(1), torch.cat(actions, dim=1)], dim=1)
-        q = self.critics[i][0](xa).squeeze(-1)
+        q = self._first_q_with_own(i, b, torch.tanh(pre))
         acting = b.acting[:, i]
         count = acting.sum().clamp(min=1.0)
         loss = -(q * acting).sum() / count
         if self.config.actor_action_l2 > 0.0:
             loss = loss + self.config.actor_action_l2 * (pre.pow(2).mean(dim=1) * acting).sum() / count
         if self.config.demo_bc_weight > 0.0:  # behaviour cloning on demonstration rows, behind the Q-filter
-            expert = [b.expert[:, i] if k == i else b.actions[:, k] for k in range(self.n_agents)]
             with torch.no_grad():
-                q_expert = self.critics[i][0](torch.cat([b.obs.flatten(1), torch.cat(expert, dim=1)], dim=1)).squeeze(-1)
+                q_expert = self._first_q_with_own(i, b, b.expert[:, i])
                 keep = b.demo * acting * (q_expert > q).to(q.dtype)
                 scale = (q.abs() * acting).sum() / count
             cloning = ((torch.tanh(pre) - b.expert[:, i]) ** 2).sum(dim=1)
             loss = loss + self.config.demo_bc_weight * scale * (cloning * keep).sum() / count
         return loss
+
+    def _first_q_with_own(self, i: int, b: Batch, own: torch.Tensor) -> torch.Tensor:
+        """Q_i1(x, a_1..own..a_N): robot i's first critic with only a_i replaced by own (S, act_dim)."""
+        actions = [own if k == i else b.actions[:, k] for k in range(self.n_agents)]
+        return self.critics[i][0](torch.cat([b.obs.flatten(1), torch.cat(actions, dim=1)], dim=1)).squeeze(-1)
 
     def gradients(self, loss: torch.Tensor, networks: Sequence[nn.Module]) -> list[torch.Tensor]:
         """d loss / d parameters of ``networks``, in their order."""
