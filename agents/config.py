@@ -158,6 +158,8 @@ class TrainConfig:
     # --- run length, evaluation, checkpoints ---
     episodes: int = 10_000
     """Training episodes (each at most the task's time limit, 200 steps by default)."""
+    max_minutes: float = 0.0
+    """Training wall-clock budget in minutes (the run's own, summed over every --resume): the run stops at the first round of episodes that ends past it, evaluating and saving there; 0: no budget. The schedules (noise, learning rate) still run over `episodes`, so a stopped run is the longer one cut short."""
     eval_every_episodes: int = 100
     """Evaluate the deterministic policy every this many episodes (and at the end); 0 turns it off."""
     eval_episodes: int = 10
@@ -199,6 +201,7 @@ class TrainConfig:
             "policy_delay": (self.policy_delay >= 1, "a whole number >= 1"),
             "buffer_size": (self.buffer_size >= self.batch_size, f"at least --batch-size ({self.batch_size})"),
             "episodes": (self.episodes >= 0, "a whole number >= 0"),
+            "max_minutes": (self.max_minutes >= 0.0, "a number of minutes >= 0 (0: no budget)"),
             "warmup_episodes": (self.warmup_episodes >= 0, "a whole number >= 0"),
             "demo_episodes": (self.demo_episodes >= 0, "a whole number >= 0 (0: no demonstrations)"),
             "demo_policy": (self.demo_policy in DEMO_POLICIES, f"one of {', '.join(DEMO_POLICIES)}"),

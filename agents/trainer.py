@@ -98,6 +98,8 @@ class TrainResult:
     """MADDPG updates per second of time spent updating."""
     buffer_restored: bool | None
     """On resume: whether the replay buffer was restored (None when not resuming)."""
+    budget_reached: bool = False
+    """The run stopped at its ``max_minutes`` budget before ``episodes``."""
 
 
 def _mean_of(losses: list[dict[str, float]], key: str) -> float | str:
@@ -279,7 +281,7 @@ class Trainer:
         self._update_time = 0.0
         start_time, start_steps, start_updates = time.perf_counter(), self.env_steps, self.learner.updates
         self._session_start = start_time
-        interrupted = False
+        interrupted = budget_reached = False
         if self.episode < cfg.demo_episodes:
             self.log(f"demonstrations: episodes {self.episode + 1}-{cfg.demo_episodes} act with the {cfg.demo_policy} policy plus noise "
                      "(--demo-episodes 0: none)")
@@ -295,19 +297,29 @@ class Trainer:
         try:
             if self.pending_eval:  # cut short by the interrupt that ended the previous session
                 self._evaluate_and_report(writer, bar)
-            while self.episode < total:
+            budget_reached = self._budget_spent(total)
+            if budget_reached:  # a resumed run whose budget was already spent: nothing to do but say so
+                bar.write(f"time budget already spent: {self.run_wall_s() / 60:.1f} min of training (--max-minutes {cfg.max_minutes:g}); "
+                          "resume with a larger --max-minutes to continue")
+            while self.episode < total and not budget_reached:
                 t_round, round_start = time.perf_counter(), self.episode
                 self.learner.set_lr_factor(lr_factor(cfg.lr_decay_start, self.episode, total))
                 # 1-3: a round of episodes with exploration noise, stored, updating as transitions come in.
                 rows = self._collect_round(min(self.num_envs, total - self.episode))
                 # 4: commit. From here to the next round a signal only sets _stop_signal: the round is committed whole.
                 self._log_round(rows, time.perf_counter() - t_round, start_time, writer, bar)
-                if cfg.eval_every_episodes > 0 and self._reached(cfg.eval_every_episodes, round_start, total) and self.episode > cfg.warmup_episodes:
+                # A run at its wall-clock budget ends here as if this were its last episode: evaluated and saved.
+                budget_reached = self._budget_spent(total)
+                last = self.episode == total or budget_reached
+                if cfg.eval_every_episodes > 0 and self._reached(cfg.eval_every_episodes, round_start, last) and self.episode > cfg.warmup_episodes:
                     self._evaluate_and_report(writer, bar)
-                if self._reached(cfg.checkpoint_every_episodes, round_start, total):
+                if self._reached(cfg.checkpoint_every_episodes, round_start, last):
                     self.save_latest()
                 if self._stop_signal is not None:
                     raise KeyboardInterrupt
+                if budget_reached:
+                    bar.write(f"time budget reached: {self.run_wall_s() / 60:.1f} min of training (--max-minutes {cfg.max_minutes:g}), "
+                              f"stopping at episode {self.episode} of {total}")
         except KeyboardInterrupt:
             interrupted = True
             name = signal.Signals(self._stop_signal).name if self._stop_signal is not None else "SIGINT"
@@ -337,11 +349,16 @@ class Trainer:
             env_steps_per_s=steps / max(wall, 1e-9),
             updates_per_s=updates / max(self._update_time, 1e-9),
             buffer_restored=self.buffer_restored,
+            budget_reached=budget_reached,
         )
 
-    def _reached(self, every: int, round_start: int, total: int) -> bool:
-        """A multiple of ``every`` episodes fell in the round just committed (with B = 1: every ``every``), or the run is done."""
-        return self.episode // every > round_start // every or self.episode == total
+    def _budget_spent(self, total: int) -> bool:
+        """The run has episodes left but its training wall-clock has reached ``max_minutes`` (0: never)."""
+        return self.episode < total and 0.0 < self.config.max_minutes <= self.run_wall_s() / 60.0
+
+    def _reached(self, every: int, round_start: int, last: bool) -> bool:
+        """A multiple of ``every`` episodes fell in the round just committed (with B = 1: every ``every``), or it was the run's ``last``."""
+        return self.episode // every > round_start // every or last
 
     def _collect_round(self, count: int) -> list[dict[str, Any]]:
         """:meth:`run_round`, undone whole if a signal cuts it short (then KeyboardInterrupt)."""

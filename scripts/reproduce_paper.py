@@ -28,10 +28,11 @@ runs two at once, one thread each, 6.6-8.5 min a run on the AMD EPYC):
   n/5 and the mean metrics per (weights, layout). 40 runs: 2-3 h.
 - ``layouts``: 5 generated cells (2-4 robots, 4-8 arcs, 0-4 obstacles; their
   XML under ``--out/layouts/scenes/``) x ``--layout-seeds 0-2``, each trained with
-  the preset unchanged, its own episodes included (the issue's "no tuning"); the
-  table gives each run's training wall-clock and marks one over ``--layout-minutes``
-  (the trainer has no wall-clock limit): planner and greedy makespan, solved n/3,
-  time to solve. 15 runs of 6-11 min: about 1.3 h with ``--jobs 2``.
+  the preset unchanged, its own episodes included (the issue's "no tuning"),
+  under a training wall-clock budget of ``--layout-minutes`` (``--max-minutes``:
+  a run still short of its episodes stops there, evaluated and saved, and its
+  final checkpoint is the one judged): planner and greedy makespan, solved n/3,
+  time to solve. 15 runs of 6-10 min: about 1.3 h with ``--jobs 2``.
 - ``figures``: Fig. 1B (reward curves of the four weight sets), Fig. 2A / 2B
   (trajectories on each layout by the policy trained on it) and the
   paper-trained policy on ``paper_b``, from the runs that exist. Seconds.
@@ -403,17 +404,28 @@ def layout_scenes(out: Path) -> list[tuple[str, Path, tuple[int, int, int, int]]
 def layout_episodes(args) -> int:
     """The preset's own episodes (--episodes for smoke tests): a generated cell gets the preset unchanged.
 
-    Until 2026-12-22 the budget became episodes by a paper run's minutes (1000 episodes for 10 min), which
-    both stretched the preset's schedules (noise decay, learning-rate decay) and ran 20-34 min a cell.
+    Until 2026-12-22 (morning) the budget became episodes by a paper run's minutes (1000 episodes for 10 min),
+    which both stretched the preset's schedules (noise decay, learning-rate decay) and ran 20-34 min a cell;
+    now the budget is the trainer's own wall-clock stop (``layout_overrides``).
     """
     return args.episodes if args.episodes is not None else get_preset(args.preset).episodes
+
+
+def layout_overrides(args) -> dict[str, Any]:
+    """--set, plus the budget as the trainer's wall-clock stop (``TrainConfig.max_minutes``) unless --set gives one.
+
+    A run that ends its episodes inside the budget is the run without one; a longer one stops at the first
+    episode past it (a 4-robot cell took 14 min for the preset's 400 episodes on 2 busy cores), so every run
+    of the table took at most the budget plus one episode and its evaluation.
+    """
+    return {"max_minutes": args.layout_minutes, **args.set}
 
 
 def part_layouts(args, refs: References) -> None:
     started = time.time()
     episodes = layout_episodes(args)
     specs = [
-        base_spec(args, refs, "layouts", name, str(path), DEFAULT_WEIGHTS, s, episodes)
+        dataclasses.replace(base_spec(args, refs, "layouts", name, str(path), DEFAULT_WEIGHTS, s, episodes), train_overrides=layout_overrides(args))
         for name, path, _ in layout_scenes(args.out) for s in args.layout_seeds
     ]
     run_part(args, "layouts", specs, started)
@@ -645,6 +657,13 @@ def section_weights(out: Path, refs: References) -> list[str]:
     return lines + [""]
 
 
+def budget_mark(run: dict, budget: float | None) -> str:
+    """" (stopped)" for a run its budget stopped short of its episodes, " (over)" for one past the budget without a stop."""
+    if run["episodes"] < run["config_episodes"] and run["train_overrides"].get("max_minutes"):
+        return " (stopped)"
+    return " (over)" if budget and run["train_wall_s"] > 60 * budget else ""
+
+
 def section_layouts(out: Path, refs: References) -> list[str]:
     runs = judged_runs(out, "layouts")
     head = ["### Layouts: generated cells, the preset unchanged", ""]
@@ -654,8 +673,9 @@ def section_layouts(out: Path, refs: References) -> list[str]:
     budget = record.get("minutes")
     lines = head + [
         session_line(out, "layouts", runs)
-        + (f" Each run trains {record.get('episodes')} episodes; budget {budget:g} min of training per run, which the "
-           "train column checks (the trainer has no wall-clock limit)." if budget else ""),
+        + (f" Each run trains {record.get('episodes')} episodes or stops at the first past {budget:g} min of training "
+           "(its final checkpoint is the one there); the train column marks the runs the budget stopped, and the runs "
+           "trained before the budget was a stop (2026-12-22) that went past it." if budget else ""),
         "",
         "| layout | robots / arcs / obstacles | seeds | episodes | train (min) | planner makespan | greedy makespan | solved | best solved | final solved | time to solve (min) |",
         "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
@@ -666,12 +686,11 @@ def section_layouts(out: Path, refs: References) -> list[str]:
         if not group:
             continue
         ref = refs.find(group[0]["scene"], DEFAULT_WEIGHTS)
-        walls = [r["train_wall_s"] for r in group]
         n = len(group)
         lines.append(row([
             f"`{name}` (generator seed {gen_seed})", f"{robots} / {arcs} / {obstacles}", ",".join(str(r["seed"]) for r in group),
             "/".join(sorted({str(r["episodes"]) for r in group})),
-            " / ".join(minutes(w) for w in walls) + (" (over budget)" if budget and max(walls) > 60 * budget else ""),
+            " / ".join(minutes(r["train_wall_s"]) + budget_mark(r, budget) for r in group),
             fmt(ref and ref["planner"]["makespan_steps_mean"]), fmt(ref and ref["greedy"]["makespan_steps_mean"]),
             f"{sum(r['trace']['time_to_solve_s'] is not None for r in group)}/{n}",
             f"{sum(r['best']['solved'] for r in group)}/{n}", f"{sum(r['final']['solved'] for r in group)}/{n}",
@@ -779,8 +798,8 @@ def main() -> int:
     parser.add_argument("--weight-seeds", default="0-4", help="seeds of each (weights, layout) of the weights part (default: 0-4)")
     parser.add_argument("--layout-seeds", default="0-2", help="seeds of each generated layout (default: 0-2)")
     parser.add_argument("--layout-minutes", type=float, default=10.0,
-                        help="training budget per layout run, in minutes, that the layouts table checks each run's "
-                             "training wall-clock against (the runs train the preset's own episodes) (default: 10)")
+                        help="training budget per layout run, in minutes: a run still short of the preset's episodes "
+                             "stops at the first episode past it (TrainConfig.max_minutes) (default: 10)")
     parser.add_argument("--episodes", type=int, default=None, help="episodes per run, for every part (default: the preset's; for smoke tests)")
     parser.add_argument("--jobs", type=int, default=1, help="runs trained at once, in subprocesses (default: 1)")
     parser.add_argument("--skip-train", action="store_true", help="never train: judge finished trainings and tabulate")

@@ -212,6 +212,28 @@ def test_every_evaluation_is_logged_in_full_and_kept_with_the_run_clock(tmp_path
         assert load_policy(path, device="cpu").agent_names == ["robot_a", "robot_b"]
 
 
+def test_a_wall_clock_budget_stops_the_run_evaluated_and_saved_and_resume_extends_it(tmp_path, scene, monkeypatch):
+    # A clock of one minute per episode, so the stop does not depend on this machine's speed.
+    monkeypatch.setattr(Trainer, "run_wall_s", lambda self: 60.0 * self.episode)
+    config = dataclasses.replace(TINY, episodes=10, eval_every_episodes=2, checkpoint_every_episodes=4, max_minutes=3)
+    result = Trainer(config, scene, TASK, tmp_path / "run", log=quiet).train(progress=False)
+    assert result.budget_reached and result.episodes == 3  # the first episode to end at 3 min
+    rows = list(csv.DictReader(open(tmp_path / "run" / "eval.csv")))
+    assert [int(r["episode"]) for r in rows] == [2, 3]  # the stop is evaluated like a last episode
+    assert load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt")["progress"]["episode"] == 3
+
+    again = Trainer(config, scene, TASK, tmp_path / "run", resume=True, log=quiet).train(progress=False)
+    assert again.budget_reached and again.episodes == 3 and again.updates == result.updates  # spent: nothing trains
+
+    longer = dataclasses.replace(config, max_minutes=5)
+    resumed = Trainer(longer, scene, TASK, tmp_path / "run", resume=True, log=quiet).train(progress=False)
+    assert resumed.budget_reached and resumed.episodes == 5
+    done = Trainer(dataclasses.replace(config, max_minutes=0), scene, TASK, tmp_path / "run", resume=True, log=quiet).train(progress=False)
+    assert not done.budget_reached and done.episodes == 10
+    with pytest.raises(OptionError, match="--max-minutes"):
+        dataclasses.replace(config, max_minutes=-1)
+
+
 def test_the_averaged_actors_are_the_policy_and_the_learning_rate_decays(tmp_path, scene):
     from agents import load_policy
 

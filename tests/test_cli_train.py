@@ -111,6 +111,10 @@ def test_resume_continues_the_episode_count_and_refuses_new_options(tmp_path, sc
     code, out, _ = cli(capsys, "train", "--out", str(run), "--resume", "--episodes", "4", "--no-progress")
     assert code == 0 and "replay buffer restored" in out
     assert [int(r["episode"]) for r in _rows(run / "metrics.csv")] == [1, 2, 3, 4]
+    # The wall-clock budget is the run's length too: a spent one stops at once and says so.
+    code, out, err = cli(capsys, "train", "--out", str(run), "--resume", "--episodes", "6", "--max-minutes", "0.0001", "--no-progress")
+    assert code == 0 and "time budget already spent" in out and "stopped at --max-minutes" in out
+    assert json.loads((run / "config.json").read_text())["train"]["max_minutes"] == 0.0001
     code, _, err = cli(capsys, "train", "--out", str(run), "--resume", "--batch-size", "64")
     assert code == 2 and "--batch-size" in err and err.count("\n") == 1
     code, _, err = cli(capsys, "train", "--scene", str(scene), "--out", str(run), "--episodes", "1")

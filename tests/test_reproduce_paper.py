@@ -84,3 +84,12 @@ def test_generated_layouts_train_the_preset_unchanged():
             args = argparse.Namespace(episodes=None, preset=preset, layout_minutes=minutes)
             assert module.layout_episodes(args) == get_preset(preset).episodes
     assert module.layout_episodes(argparse.Namespace(episodes=7, preset="matd3", layout_minutes=10.0)) == 7  # smoke tests
+    # The budget is the trainer's wall-clock stop, an explicit --set wins; the table marks the runs it stopped.
+    args = argparse.Namespace(episodes=None, preset="matd3", layout_minutes=10.0, set={})
+    assert module.layout_overrides(args) == {"max_minutes": 10.0}
+    assert module.layout_overrides(argparse.Namespace(**{**vars(args), "set": {"max_minutes": 0.0}})) == {"max_minutes": 0.0}
+    stopped = {"episodes": 240, "config_episodes": 400, "train_overrides": {"max_minutes": 10.0}, "train_wall_s": 601.0}
+    assert module.budget_mark(stopped, 10.0) == " (stopped)"
+    unbudgeted = {**stopped, "episodes": 400, "train_overrides": {}, "train_wall_s": 840.0}
+    assert module.budget_mark(unbudgeted, 10.0) == " (over)"
+    assert module.budget_mark({**unbudgeted, "train_wall_s": 420.0}, 10.0) == ""

@@ -164,7 +164,7 @@ def make_trainer(args: argparse.Namespace, log=print):
         task_flags = task_options_from_args(args, args._task_fields)
         refused = ["--preset"] if args.preset is not None else []
         # What --resume lets you change: the run's length and where it executes; the rest is config.json's.
-        changeable = ("episodes", *EXECUTION_FIELDS)
+        changeable = ("episodes", "max_minutes", *EXECUTION_FIELDS)
         refused += [flag_name(n) for n in sorted(set(train_flags) - set(changeable))]
         refused += task_flag_names(sorted(task_flags))
         if refused:
@@ -193,6 +193,8 @@ def report(result, log=print) -> None:
         f"speed            {result.env_steps_per_s:.0f} env steps/s overall, "
         f"{result.updates_per_s:.1f} updates/s while updating, {result.wall_s:.0f} s"
     )
+    if result.budget_reached:
+        log(f"budget           stopped at --max-minutes before the run's --episodes; --resume --max-minutes M continues it")
     log(f"latest           {result.latest_checkpoint}")
     if result.best_checkpoint is not None and result.best_metrics:
         m = result.best_metrics
