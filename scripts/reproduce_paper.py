@@ -674,8 +674,8 @@ def section_layouts(out: Path, refs: References) -> list[str]:
     lines = head + [
         session_line(out, "layouts", runs)
         + (f" Each run trains {record.get('episodes')} episodes or stops at the first past {budget:g} min of training "
-           "(its final checkpoint is the one there); the train column marks the runs the budget stopped, and the runs "
-           "trained before the budget was a stop (2026-12-22) that went past it." if budget else ""),
+           "(its final checkpoint is the one there); the train column marks the runs the budget stopped (\"stopped\") and "
+           "any run trained without the stop that went past the budget (\"over\")." if budget else ""),
         "",
         "| layout | robots / arcs / obstacles | seeds | episodes | train (min) | planner makespan | greedy makespan | solved | best solved | final solved | time to solve (min) |",
         "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
