@@ -313,8 +313,8 @@ class Trainer:
                 last = self.episode == total or budget_reached
                 if cfg.eval_every_episodes > 0 and self._reached(cfg.eval_every_episodes, round_start, last) and self.episode > cfg.warmup_episodes:
                     self._evaluate_and_report(writer, bar)
-                if self._reached(cfg.checkpoint_every_episodes, round_start, last):
-                    self.save_latest()
+                if not last and self._reached(cfg.checkpoint_every_episodes, round_start, last=False):
+                    self.save_latest()  # the last round's is the one written after the loop, once
                 if self._stop_signal is not None:
                     raise KeyboardInterrupt
                 if budget_reached:

@@ -194,7 +194,7 @@ def report(result, log=print) -> None:
         f"{result.updates_per_s:.1f} updates/s while updating, {result.wall_s:.0f} s"
     )
     if result.budget_reached:
-        log(f"budget           stopped at --max-minutes before the run's --episodes; --resume --max-minutes M continues it")
+        log("budget           stopped at --max-minutes before the run's --episodes; --resume --max-minutes M continues it")
     log(f"latest           {result.latest_checkpoint}")
     if result.best_checkpoint is not None and result.best_metrics:
         m = result.best_metrics
