@@ -381,7 +381,8 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # (AMD EPYC, 2026-12-21), with γ 0.95: r_c x 2 and keep_off_seams solved the final in 8 of 10, every
     # final clean; r_c x 2 alone in 6, neither in 7 (Intel Xeon); docs/results.md, "Doubling r_c in
     # training". With γ 0.97 (MATD3) r_c x 2 left robot contacts in 4 finals; x 4 in none, and the final
-    # was solved in 10 of 10 (docs/results.md, "A longer horizon with r_c x 4").
+    # was solved in 10 of 10 (docs/results.md, "A longer horizon with r_c x 4"). x max(1, k1/k3) for other
+    # weights of eq. (2) (collision_scale_for_weights): the weld set (5, 1, 1) trains with x 20.
     "collision_penalty_scale": 4.0,
     "keep_off_seams": True,
     # r_w (eq. 3) paid as the team's mean: with each robot paid for its own welding, greedy's assignment is
@@ -418,13 +419,34 @@ def get_preset(name: str) -> TrainConfig:
         ) from None
 
 
+def collision_scale_for_weights(scale: float, weights: Any) -> float:
+    """A preset's r_c training scale for the weights ``weights`` of eq. (2): ``scale * max(1, k1 / k3)``.
+
+    The presets' scale was chosen with the default weights (1, 1, 1), where the scaled r_c (eq. 5) is 4x the
+    welding reward's weight; raising k1 alone (the weld set, 5, 1, 1) shrinks contact beside welding to a fifth
+    of that, and on paper seed 2 the final policy touched another robot in 7-9 % of episodes. The rule keeps
+    k3 x scale >= 4 k1 (weld set: x 20; 2 of 2 seeds then solved, 0 % contact; docs/results.md, "The weld set
+    with r_c relative to k1"), and leaves every set with k3 >= k1 (equal, distance, collision) unchanged.
+    """
+    from weldcell.config import TaskConfig
+
+    k1, _, k3 = TaskConfig(weights=weights).weights
+    return scale * max(1.0, k1 / k3) if k3 > 0 else scale
+
+
 def train_task_options(preset: str, given: dict[str, Any]) -> dict[str, Any]:
-    """The training env's task options: the preset's training-only overrides, then the options the user gave (which win)."""
+    """The training env's task options: the preset's training-only overrides, then the options the user gave (which win).
+
+    The preset's ``collision_penalty_scale`` is relative to the welding weight (``collision_scale_for_weights``)
+    unless the user gave the scale."""
     get_preset(preset)  # an unknown name: the same refusal
-    return {**TRAIN_TASK_OVERRIDES[preset], **given}
+    options = {**TRAIN_TASK_OVERRIDES[preset], **given}
+    if "collision_penalty_scale" in TRAIN_TASK_OVERRIDES[preset] and "collision_penalty_scale" not in given and "weights" in given:
+        options["collision_penalty_scale"] = collision_scale_for_weights(options["collision_penalty_scale"], given["weights"])
+    return options
 
 
 __all__ = [
     "TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "DEFAULT_PRESET", "get_preset",
-    "TRAIN_TASK_OVERRIDES", "train_task_options", "EXECUTION_FIELDS",
+    "TRAIN_TASK_OVERRIDES", "train_task_options", "collision_scale_for_weights", "EXECUTION_FIELDS",
 ]

@@ -147,6 +147,18 @@ def test_the_preset_shapes_only_the_training_task_and_an_explicit_flag_wins(tmp_
     assert code == 2 and "--preset" in err and err.count("\n") == 1
 
 
+def test_the_presets_collision_scale_follows_the_welding_weight(tmp_path, scene, capsys):
+    """r_c's training scale is relative to k1 (agents.config.collision_scale_for_weights): x 4 max(1, k1/k3)."""
+    scales = {}
+    for name, flags in {"weld": ("--weights-preset", "weld"), "collision": ("--weights", "1,1,5"),
+                        "explicit": ("--weights-preset", "weld", "--task-collision-penalty-scale", "2")}.items():
+        run = tmp_path / name
+        assert cli(capsys, "train", "--scene", str(scene), "--episodes", "1", "--out", str(run), *flags, *TINY)[0] == 0
+        config = json.loads((run / "config.json").read_text())
+        scales[name] = (config["train_task"]["collision_penalty_scale"], config["task"]["collision_penalty_scale"])
+    assert scales == {"weld": (20.0, 1.0), "collision": (4.0, 1.0), "explicit": (2.0, 2.0)}
+
+
 def test_algo_matd3_without_a_preset_takes_the_matd3_preset(tmp_path, scene, capsys):
     run = tmp_path / "m3"
     assert cli(capsys, "train", "--scene", str(scene), "--algo", "matd3", "--episodes", "1", "--out", str(run), *TINY)[0] == 0

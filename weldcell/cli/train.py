@@ -57,6 +57,8 @@ def _task_flag(name: str, value: object) -> str:
     """A task option as the flag that sets it: ``--task-x 0.03``, or ``--task-x`` / ``--no-task-x`` for a bool."""
     if isinstance(value, bool):
         return flag_name(name, "task-" if value else "no-task-")
+    if name == "collision_penalty_scale":  # relative to the welding weight (agents.config.collision_scale_for_weights)
+        return f"{flag_name(name, 'task-')} {value:g} x max(1, k1/k3)"
     return f"{flag_name(name, 'task-')} {value:g}"
 
 
