@@ -159,7 +159,12 @@ class TrainConfig:
     episodes: int = 10_000
     """Training episodes (each at most the task's time limit, 200 steps by default)."""
     max_minutes: float = 0.0
-    """Training wall-clock budget in minutes (the run's own, summed over every --resume): the run stops at the first round of episodes that ends past it, evaluating and saving there; 0: no budget. The schedules (noise, learning rate) still run over `episodes`, so a stopped run is the longer one cut short."""
+    """Training wall-clock budget in minutes (the run's own, summed over every --resume): the run stops at the first round of episodes that ends past it, evaluating and saving there; 0: no budget. The schedules (noise, learning rate) run over `episodes` (unless schedule_over_budget), so a stopped run is the longer one cut short."""
+    schedule_over_budget: bool = False
+    """With max_minutes, run the schedules (noise decay, learning-rate decay) over whichever ends first, the episodes or
+    the budget: a round's schedule episode is max(episode, episodes x minutes spent / max_minutes), so a run the budget
+    stops ends decayed like a finished one. The schedule then depends on the machine's speed, not only on the seed
+    (and a --resume that extends the budget moves it back)."""
     eval_every_episodes: int = 100
     """Evaluate the deterministic policy every this many episodes (and at the end); 0 turns it off."""
     eval_episodes: int = 10

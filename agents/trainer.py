@@ -235,11 +235,12 @@ class Trainer:
             self.best_metrics: dict[str, Any] | None = None
             self.buffer_restored: bool | None = None
             self.pending_eval = False
+            """An evaluation due at ``episode`` was cut short by an interrupt; train() runs it first."""
             self.wall_s_before = 0.0
             """Training wall-clock of the sessions before this one (from the checkpoint resumed)."""
             self._session_start = time.perf_counter()
-            """An evaluation due at ``episode`` was cut short by an interrupt; train() runs it first."""
             self._update_time = 0.0
+            self._total = config.episodes  # the episodes the schedules run over (train()'s)
             self._interruptible_now = False
             self._stop_signal: int | None = None
             if resume:
@@ -282,6 +283,7 @@ class Trainer:
         start_time, start_steps, start_updates = time.perf_counter(), self.env_steps, self.learner.updates
         self._session_start = start_time
         interrupted = budget_reached = False
+        self._total = total  # the episodes the schedules run over
         if self.episode < cfg.demo_episodes:
             self.log(f"demonstrations: episodes {self.episode + 1}-{cfg.demo_episodes} act with the {cfg.demo_policy} policy plus noise "
                      "(--demo-episodes 0: none)")
@@ -303,7 +305,7 @@ class Trainer:
                           "resume with a larger --max-minutes to continue")
             while self.episode < total and not budget_reached:
                 t_round, round_start = time.perf_counter(), self.episode
-                self.learner.set_lr_factor(lr_factor(cfg.lr_decay_start, self.episode, total))
+                self.learner.set_lr_factor(lr_factor(cfg.lr_decay_start, self._schedule_episode(total), total))
                 # 1-3: a round of episodes with exploration noise, stored, updating as transitions come in.
                 rows = self._collect_round(min(self.num_envs, total - self.episode))
                 # 4: commit. From here to the next round a signal only sets _stop_signal: the round is committed whole.
@@ -356,6 +358,15 @@ class Trainer:
         """The run has episodes left but its training wall-clock has reached ``max_minutes`` (0: never)."""
         return self.episode < total and 0.0 < self.config.max_minutes <= self.run_wall_s() / 60.0
 
+    def _schedule_episode(self, total: int) -> float:
+        """The episode the noise and learning-rate schedules are at: this one, or with ``schedule_over_budget`` the
+        budget's share of ``total`` if further (short of the last episode, where the learning rates stay > 0)."""
+        cfg = self.config
+        if not (cfg.schedule_over_budget and cfg.max_minutes > 0.0):
+            return float(self.episode)
+        spent = min(self.run_wall_s() / 60.0 / cfg.max_minutes, 1.0)
+        return max(float(self.episode), min(total * spent, total - 1.0))
+
     def _reached(self, every: int, round_start: int, last: bool) -> bool:
         """A multiple of ``every`` episodes fell in the round just committed (with B = 1: every ``every``), or it was the run's ``last``."""
         return self.episode // every > round_start // every or last
@@ -392,7 +403,8 @@ class Trainer:
         # A round is demonstrations whole (its cells start their episodes together): one before demo_episodes.
         demo_round = self.episode < cfg.demo_episodes
         random_rows = (episodes < cfg.warmup_episodes) & cfg.warmup_random_actions & (not demo_round)
-        sigmas = np.array([self.noise.std(int(k)) for k in episodes])
+        ahead = self._schedule_episode(self._total) - self.episode  # > 0 only when the budget runs the schedules
+        sigmas = np.array([self.noise.std(float(k) + ahead) for k in episodes])
         self.noise.reset()  # line 2, for every episode of the round
         losses: list[dict[str, float]] = []
         ends: dict[int, tuple[int, int, int]] = {}  # id(result) -> env steps, updates, losses when it ended

@@ -234,6 +234,22 @@ def test_a_wall_clock_budget_stops_the_run_evaluated_and_saved_and_resume_extend
         dataclasses.replace(config, max_minutes=-1)
 
 
+def test_schedule_over_budget_runs_the_noise_and_learning_rate_schedules_over_the_budget(tmp_path, scene, monkeypatch):
+    monkeypatch.setattr(Trainer, "run_wall_s", lambda self: 60.0 * self.episode)  # one minute per episode
+    config = dataclasses.replace(TINY, episodes=10, max_minutes=3, noise_std_start=0.5, noise_std_end=0.05, noise_decay_episodes=10,
+                                 lr_decay_start=5, eval_every_episodes=0)
+    sigmas = {}
+    for over in (False, True):
+        trainer = Trainer(dataclasses.replace(config, schedule_over_budget=over), scene, TASK, tmp_path / f"run{over}", log=quiet)
+        assert trainer.train(progress=False).episodes == 3
+        sigmas[over] = [float(r["noise_std"]) for r in csv.DictReader(open(tmp_path / f"run{over}" / "metrics.csv"))]
+        factor = trainer.learner.lr_factor
+    # Episode e (0-based) starts at e minutes of 3: the schedules stand at episode max(e, 10 e / 3) of 10.
+    np.testing.assert_allclose(sigmas[False], [0.5 - 0.045 * e for e in (0, 1, 2)])
+    np.testing.assert_allclose(sigmas[True], [0.5 - 0.045 * e for e in (0, 10 / 3, 20 / 3)])
+    assert factor == pytest.approx((10 - 20 / 3) / (10 - 5))  # lr_factor at schedule episode 6.67 of a decay over 5..10
+
+
 def test_the_averaged_actors_are_the_policy_and_the_learning_rate_decays(tmp_path, scene):
     from agents import load_policy
 
