@@ -412,13 +412,17 @@ def layout_episodes(args) -> int:
 
 
 def layout_overrides(args) -> dict[str, Any]:
-    """--set, plus the budget as the trainer's wall-clock stop (``TrainConfig.max_minutes``) unless --set gives one.
+    """--set, plus the budget as the trainer's wall-clock stop (``TrainConfig.max_minutes``) with the schedules
+    over it (``schedule_over_budget``), unless --set gives them.
 
     A run that ends its episodes inside the budget is the run without one; a longer one stops at the first
     episode past it (a 4-robot cell took 14 min for the preset's 400 episodes on 2 busy cores), so every run
-    of the table took at most the budget plus one episode and its evaluation.
+    of the table took at most the budget plus one episode and its evaluation. Such a run has its noise and
+    learning rates decayed by the stop, as a finished run has: cut in the middle of its schedules, the
+    4-robot cell was solved at the stop in 1 of 3 seeds (docs/results.md, "The 4-robot cell with the
+    schedules over the budget").
     """
-    return {"max_minutes": args.layout_minutes, **args.set}
+    return {"max_minutes": args.layout_minutes, "schedule_over_budget": True, **args.set}
 
 
 def part_layouts(args, refs: References) -> None:

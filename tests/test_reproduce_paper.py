@@ -86,8 +86,9 @@ def test_generated_layouts_train_the_preset_unchanged():
     assert module.layout_episodes(argparse.Namespace(episodes=7, preset="matd3", layout_minutes=10.0)) == 7  # smoke tests
     # The budget is the trainer's wall-clock stop, an explicit --set wins; the table marks the runs it stopped.
     args = argparse.Namespace(episodes=None, preset="matd3", layout_minutes=10.0, set={})
-    assert module.layout_overrides(args) == {"max_minutes": 10.0}
-    assert module.layout_overrides(argparse.Namespace(**{**vars(args), "set": {"max_minutes": 0.0}})) == {"max_minutes": 0.0}
+    assert module.layout_overrides(args) == {"max_minutes": 10.0, "schedule_over_budget": True}
+    given = {"max_minutes": 0.0, "schedule_over_budget": False}
+    assert module.layout_overrides(argparse.Namespace(**{**vars(args), "set": given})) == given
     stopped = {"episodes": 240, "config_episodes": 400, "train_overrides": {"max_minutes": 10.0}, "train_wall_s": 601.0}
     assert module.budget_mark(stopped, 10.0) == " (stopped)"
     unbudgeted = {**stopped, "episodes": 400, "train_overrides": {}, "train_wall_s": 840.0}
