@@ -693,7 +693,7 @@ def section_layouts(out: Path, refs: References) -> list[str]:
         n = len(group)
         lines.append(row([
             f"`{name}` (generator seed {gen_seed})", f"{robots} / {arcs} / {obstacles}", ",".join(str(r["seed"]) for r in group),
-            "/".join(sorted({str(r["episodes"]) for r in group})),
+            str(group[0]["episodes"]) if len({r["episodes"] for r in group}) == 1 else " / ".join(str(r["episodes"]) for r in group),  # per seed
             " / ".join(minutes(r["train_wall_s"]) + budget_mark(r, budget) for r in group),
             fmt(ref and ref["planner"]["makespan_steps_mean"]), fmt(ref and ref["greedy"]["makespan_steps_mean"]),
             f"{sum(r['trace']['time_to_solve_s'] is not None for r in group)}/{n}",
