@@ -41,8 +41,8 @@ class GaussianNoise:
         """Line 2: a new process for a new episode."""
         self.state = None
 
-    def std(self, episode: int) -> float:
-        """σ in episode ``episode`` (0-based)."""
+    def std(self, episode: float) -> float:
+        """σ in episode ``episode`` (0-based; a fraction where the schedule runs over a time budget)."""
         if self.decay_episodes <= 0:
             return self.std_start
         frac = min(episode / self.decay_episodes, 1.0)
