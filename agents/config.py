@@ -430,8 +430,9 @@ def collision_scale_for_weights(scale: float, weights: Any) -> float:
     The presets' scale was chosen with the default weights (1, 1, 1), where the scaled r_c (eq. 5) is 4x the
     welding reward's weight; raising k1 alone (the weld set, 5, 1, 1) shrinks contact beside welding to a fifth
     of that, and on paper seed 2 the final policy touched another robot in 7-9 % of episodes. The rule keeps
-    k3 x scale >= 4 k1 (weld set: x 20; 2 of 2 seeds then solved, 0 % contact; docs/results.md, "The weld set
-    with r_c relative to k1"), and leaves every set with k3 >= k1 (equal, distance, collision) unchanged.
+    k3 x scale >= 4 k1 (weld set: x 20; best and final solved in 5 of 5 seeds on paper and on paper_b, with
+    longer paths on paper_b; docs/results.md, "The weight sets over five seeds, with r_c relative to the
+    welding weight"), and leaves every set with k3 >= k1 (equal, distance, collision) unchanged.
     """
     from weldcell.config import TaskConfig
 

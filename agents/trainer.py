@@ -240,7 +240,6 @@ class Trainer:
             """Training wall-clock of the sessions before this one (from the checkpoint resumed)."""
             self._session_start = time.perf_counter()
             self._update_time = 0.0
-            self._total = config.episodes  # the episodes the schedules run over (train()'s)
             self._interruptible_now = False
             self._stop_signal: int | None = None
             if resume:
@@ -283,7 +282,6 @@ class Trainer:
         start_time, start_steps, start_updates = time.perf_counter(), self.env_steps, self.learner.updates
         self._session_start = start_time
         interrupted = budget_reached = False
-        self._total = total  # the episodes the schedules run over
         if self.episode < cfg.demo_episodes:
             self.log(f"demonstrations: episodes {self.episode + 1}-{cfg.demo_episodes} act with the {cfg.demo_policy} policy plus noise "
                      "(--demo-episodes 0: none)")
@@ -305,9 +303,10 @@ class Trainer:
                           "resume with a larger --max-minutes to continue")
             while self.episode < total and not budget_reached:
                 t_round, round_start = time.perf_counter(), self.episode
-                self.learner.set_lr_factor(lr_factor(cfg.lr_decay_start, self._schedule_episode(total), total))
+                schedule = self._schedule_episode(total)  # read once: the noise and the learning rates agree
+                self.learner.set_lr_factor(lr_factor(cfg.lr_decay_start, schedule, total))
                 # 1-3: a round of episodes with exploration noise, stored, updating as transitions come in.
-                rows = self._collect_round(min(self.num_envs, total - self.episode))
+                rows = self._collect_round(min(self.num_envs, total - self.episode), schedule)
                 # 4: commit. From here to the next round a signal only sets _stop_signal: the round is committed whole.
                 self._log_round(rows, time.perf_counter() - t_round, start_time, writer, bar)
                 # A run at its wall-clock budget ends here as if this were its last episode: evaluated and saved.
@@ -371,18 +370,21 @@ class Trainer:
         """A multiple of ``every`` episodes fell in the round just committed (with B = 1: every ``every``), or it was the run's ``last``."""
         return self.episode // every > round_start // every or last
 
-    def _collect_round(self, count: int) -> list[dict[str, Any]]:
+    def _collect_round(self, count: int, schedule_episode: float | None = None) -> list[dict[str, Any]]:
         """:meth:`run_round`, undone whole if a signal cuts it short (then KeyboardInterrupt)."""
         mark = self._mark_round(count)
         try:
             with self._interruptible():
-                return self.run_round(count)
+                return self.run_round(count, schedule_episode)
         except KeyboardInterrupt:
             self._rollback_round(mark)
             raise
 
-    def run_round(self, count: int) -> list[dict[str, Any]]:
+    def run_round(self, count: int, schedule_episode: float | None = None) -> list[dict[str, Any]]:
         """Episodes ``episode`` .. ``episode + count - 1`` side by side, one per cell (lines 3-18).
+
+        ``schedule_episode``: where the noise schedule stands for the round's first episode
+        (:meth:`_schedule_episode`; None: at ``episode``).
 
         Every cell starts its episode at once (``count`` <= B; the other cells idle)
         and the round lasts until the last of them ends; a cell that ended waits
@@ -403,7 +405,7 @@ class Trainer:
         # A round is demonstrations whole (its cells start their episodes together): one before demo_episodes.
         demo_round = self.episode < cfg.demo_episodes
         random_rows = (episodes < cfg.warmup_episodes) & cfg.warmup_random_actions & (not demo_round)
-        ahead = self._schedule_episode(self._total) - self.episode  # > 0 only when the budget runs the schedules
+        ahead = 0.0 if schedule_episode is None else schedule_episode - self.episode  # > 0 only when the budget runs the schedules
         sigmas = np.array([self.noise.std(float(k) + ahead) for k in episodes])
         self.noise.reset()  # line 2, for every episode of the round
         losses: list[dict[str, float]] = []
