@@ -380,6 +380,8 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # happened while idle. With -1 x speed (m/s) for an idle robot (10 seeds, 400 episodes): paths of the
     # solved checkpoints 1.04-1.30x the planner's (1.36-1.81x without), final checkpoint solved in 5 of
     # 10 (4), any policy solved in 7 (6), median time to solve 6.1 min (9.8, on a busier machine).
+    # x max(1, max(k1, k3)/k2) for other weights of eq. (2) (WEIGHT_RELATIVE_TRAIN_TASK): the weld and the
+    # collision sets train with x 5.
     "idle_motion_penalty": 1.0,
     # r_c (eq. 5) scaled, and a free robot standing on the rest of a seam being welded charged r_c's
     # robot term as if it touched (the welder cannot steer round it). 10 seeds on paper, 400 episodes
@@ -387,7 +389,7 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # final clean; r_c x 2 alone in 6, neither in 7 (Intel Xeon); docs/results.md, "Doubling r_c in
     # training". With γ 0.97 (MATD3) r_c x 2 left robot contacts in 4 finals; x 4 in none, and the final
     # was solved in 10 of 10 (docs/results.md, "A longer horizon with r_c x 4"). x max(1, k1/k3) for other
-    # weights of eq. (2) (collision_scale_for_weights): the weld set (5, 1, 1) trains with x 20.
+    # weights of eq. (2) (WEIGHT_RELATIVE_TRAIN_TASK): the weld set (5, 1, 1) trains with x 20.
     "collision_penalty_scale": 4.0,
     "keep_off_seams": True,
     # r_w (eq. 3) paid as the team's mean: with each robot paid for its own welding, greedy's assignment is
@@ -424,35 +426,58 @@ def get_preset(name: str) -> TrainConfig:
         ) from None
 
 
-def collision_scale_for_weights(scale: float, weights: Any) -> float:
-    """A preset's r_c training scale for the weights ``weights`` of eq. (2): ``scale * max(1, k1 / k3)``.
+WEIGHT_RELATIVE_TRAIN_TASK: Mapping[str, str] = MappingProxyType({
+    "collision_penalty_scale": "max(1, k1/k3)",
+    "idle_motion_penalty": "max(1, max(k1, k3)/k2)",
+})
+"""Training-only task options whose preset value is for the default weights (1, 1, 1) of eq. (2), each with the
+factor (of the weights k1, k2, k3) that scales it for other weights (:func:`weight_factors`); ``weldcell train
+--help`` shows them so."""
 
-    The presets' scale was chosen with the default weights (1, 1, 1), where the scaled r_c (eq. 5) is 4x the
-    welding reward's weight; raising k1 alone (the weld set, 5, 1, 1) shrinks contact beside welding to a fifth
-    of that, and on paper seed 2 the final policy touched another robot in 7-9 % of episodes. The rule keeps
-    k3 x scale >= 4 k1 (weld set: x 20; best and final solved in 5 of 5 seeds on paper and on paper_b, with
-    longer paths on paper_b; docs/results.md, "The weight sets over five seeds, with r_c relative to the
-    welding weight"), and leaves every set with k3 >= k1 (equal, distance, collision) unchanged.
+
+def weight_factors(weights: Any) -> dict[str, float]:
+    """The factor of each :data:`WEIGHT_RELATIVE_TRAIN_TASK` option for the weights ``weights`` of eq. (2).
+
+    The presets' shapings were chosen with the default weights, where the scaled r_c (eq. 5) is 4x the welding
+    reward's weight and an idle robot's speed costs 1x. Another weight set moves the terms apart, and each
+    factor keeps one ratio of the default:
+
+    - ``collision_penalty_scale`` x max(1, k1/k3): raising k1 alone (the weld set, 5, 1, 1) shrank contact beside
+      welding to a fifth, and on paper seed 2 the final policy touched another robot in 7-9 % of episodes; with
+      k3 x scale >= 4 k1 (weld set: x 20) best and final were solved in 5 of 5 seeds on paper and on paper_b.
+    - ``idle_motion_penalty`` x max(1, max(k1, k3)/k2): beside a welding (k1) or collision (k3) term 5x the
+      default, an idle robot's speed was cheap, and the idle robots moved off from the others: 1.2-2.2 m per
+      episode of the 6.2-6.8 m of the three solved runs over 1.3x the planner's path (weld set on paper_b
+      seeds 2-3, collision set seed 0; 0.2 m with r_c x 4; docs/results.md, "Idle motion relative to the
+      weights").
+
+    Both are 1 for the equal and the distance sets (k2 >= k1, k3 >= k1 there). A zero weight leaves its rule at 1.
     """
     from weldcell.config import TaskConfig
 
-    k1, _, k3 = TaskConfig(weights=weights).weights
-    return scale * max(1.0, k1 / k3) if k3 > 0 else scale
+    k1, k2, k3 = TaskConfig(weights=weights).weights
+    return {
+        "collision_penalty_scale": max(1.0, k1 / k3) if k3 > 0 else 1.0,
+        "idle_motion_penalty": max(1.0, max(k1, k3) / k2) if k2 > 0 else 1.0,
+    }
 
 
 def train_task_options(preset: str, given: dict[str, Any]) -> dict[str, Any]:
     """The training env's task options: the preset's training-only overrides, then the options the user gave (which win).
 
-    The preset's ``collision_penalty_scale`` is relative to the welding weight (``collision_scale_for_weights``)
-    unless the user gave the scale."""
+    A preset value of a :data:`WEIGHT_RELATIVE_TRAIN_TASK` option is scaled for the weights the user gave
+    (:func:`weight_factors`), unless the user gave that option too."""
     get_preset(preset)  # an unknown name: the same refusal
-    options = {**TRAIN_TASK_OVERRIDES[preset], **given}
-    if "collision_penalty_scale" in TRAIN_TASK_OVERRIDES[preset] and "collision_penalty_scale" not in given and "weights" in given:
-        options["collision_penalty_scale"] = collision_scale_for_weights(options["collision_penalty_scale"], given["weights"])
+    preset_options = TRAIN_TASK_OVERRIDES[preset]
+    options = {**preset_options, **given}
+    if "weights" in given:
+        for name, factor in weight_factors(given["weights"]).items():
+            if name in preset_options and name not in given:
+                options[name] = preset_options[name] * factor
     return options
 
 
 __all__ = [
     "TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "DEFAULT_PRESET", "get_preset",
-    "TRAIN_TASK_OVERRIDES", "train_task_options", "collision_scale_for_weights", "EXECUTION_FIELDS",
+    "TRAIN_TASK_OVERRIDES", "WEIGHT_RELATIVE_TRAIN_TASK", "train_task_options", "weight_factors", "EXECUTION_FIELDS",
 ]

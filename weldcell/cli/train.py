@@ -54,12 +54,14 @@ _ALGO_PRESETS = {"matd3": "matd3", "maddpg": "fast"}
 
 
 def _task_flag(name: str, value: object) -> str:
-    """A task option as the flag that sets it: ``--task-x 0.03``, or ``--task-x`` / ``--no-task-x`` for a bool."""
+    """A task option as the flag that sets it: ``--task-x 0.03``, ``--task-x`` / ``--no-task-x`` for a bool, and
+    the factor of the weights of eq. (2) that scales it (agents.config.WEIGHT_RELATIVE_TRAIN_TASK)."""
+    from agents.config import WEIGHT_RELATIVE_TRAIN_TASK
+
     if isinstance(value, bool):
         return flag_name(name, "task-" if value else "no-task-")
-    if name == "collision_penalty_scale":  # relative to the welding weight (agents.config.collision_scale_for_weights)
-        return f"{flag_name(name, 'task-')} {value:g} x max(1, k1/k3)"
-    return f"{flag_name(name, 'task-')} {value:g}"
+    factor = WEIGHT_RELATIVE_TRAIN_TASK.get(name)
+    return f"{flag_name(name, 'task-')} {value:g}" + (f" x {factor}" if factor else "")
 
 
 def add_train_arguments(parser: argparse.ArgumentParser, default_out: str = "runs/<scene>_<preset>_seed<seed>_<time>") -> None:
@@ -76,7 +78,7 @@ def add_train_arguments(parser: argparse.ArgumentParser, default_out: str = "run
         default=None,
         choices=sorted(PRESETS),
         help=f"hyperparameter preset (default: {DEFAULT_PRESET}; with --algo and no --preset: matd3 -> matd3, maddpg -> fast; paper = the paper exactly); "
-        "training-only task options, unless that task flag is given (the evaluation env never gets them): "
+        "training-only task options, unless that task flag is given (the evaluation env never gets them; k1, k2, k3 are the weights of eq. 2): "
         + "; ".join(f"{' and '.join(names)}: {options}" for options, names in shaped.items()),
     )
     parser.add_argument("--out", type=Path, default=None, metavar="RUN_DIR", help=f"run folder (default: {default_out})")
