@@ -380,8 +380,7 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # happened while idle. With -1 x speed (m/s) for an idle robot (10 seeds, 400 episodes): paths of the
     # solved checkpoints 1.04-1.30x the planner's (1.36-1.81x without), final checkpoint solved in 5 of
     # 10 (4), any policy solved in 7 (6), median time to solve 6.1 min (9.8, on a busier machine).
-    # x max(1, max(k1, k3)/k2) for other weights of eq. (2) (WEIGHT_RELATIVE_TRAIN_TASK): the weld and the
-    # collision sets train with x 5.
+    # x max(1, k1/k2) for other weights of eq. (2) (WEIGHT_RELATIVE_TRAIN_TASK): the weld set trains with x 5.
     "idle_motion_penalty": 1.0,
     # r_c (eq. 5) scaled, and a free robot standing on the rest of a seam being welded charged r_c's
     # robot term as if it touched (the welder cannot steer round it). 10 seeds on paper, 400 episodes
@@ -428,7 +427,7 @@ def get_preset(name: str) -> TrainConfig:
 
 WEIGHT_RELATIVE_TRAIN_TASK: Mapping[str, str] = MappingProxyType({
     "collision_penalty_scale": "max(1, k1/k3)",
-    "idle_motion_penalty": "max(1, max(k1, k3)/k2)",
+    "idle_motion_penalty": "max(1, k1/k2)",
 })
 """Training-only task options whose preset value is for the default weights (1, 1, 1) of eq. (2), each with the
 factor (of the weights k1, k2, k3) that scales it for other weights (:func:`weight_factors`); ``weldcell train
@@ -444,21 +443,24 @@ def weight_factors(weights: Any) -> dict[str, float]:
 
     - ``collision_penalty_scale`` x max(1, k1/k3): raising k1 alone (the weld set, 5, 1, 1) shrank contact beside
       welding to a fifth, and on paper seed 2 the final policy touched another robot in 7-9 % of episodes; with
-      k3 x scale >= 4 k1 (weld set: x 20) best and final were solved in 5 of 5 seeds on paper and on paper_b.
-    - ``idle_motion_penalty`` x max(1, max(k1, k3)/k2): beside a welding (k1) or collision (k3) term 5x the
-      default, an idle robot's speed was cheap, and the idle robots moved off from the others: 1.2-2.2 m per
-      episode of the 6.2-6.8 m of the three solved runs over 1.3x the planner's path (weld set on paper_b
-      seeds 2-3, collision set seed 0; 0.2 m with r_c x 4; docs/results.md, "Idle motion relative to the
-      weights").
+      k3 x scale >= 4 k1 (weld set: x 20) best and final were solved in 5 of 5 seeds on paper and on paper_b
+      (with the idle rule below as well: 5 of 5 and 4 of 5).
+    - ``idle_motion_penalty`` x max(1, k1/k2): beside a welding term 5x the default (the weld set), an idle
+      robot's speed was cheap and the idle robots moved off from the others, 1.7-2.2 m per episode of the
+      6.6-6.8 m of the weld set's two runs over 1.3x the planner's path (paper_b seeds 2-3); with x 5 the
+      weld set's solved paths are 1.03-1.27x (docs/results.md, "Idle motion relative to the welding
+      weight"). Relative to k3 as well (x 5 for the collision set) it shortened the collision set's paths on
+      paper (1.02-1.11x, 5 of 5 solved) but broke its paper_b runs (seed 0's final welded every arc in 78 %
+      of episodes, seed 1 in at most 3 % of every evaluation after episode 130), so k3 is left out.
 
-    Both are 1 for the equal and the distance sets (k2 >= k1, k3 >= k1 there). A zero weight leaves its rule at 1.
+    Both are 1 for the equal, distance and collision sets. A zero weight leaves its rule at 1.
     """
     from weldcell.config import TaskConfig
 
     k1, k2, k3 = TaskConfig(weights=weights).weights
     return {
         "collision_penalty_scale": max(1.0, k1 / k3) if k3 > 0 else 1.0,
-        "idle_motion_penalty": max(1.0, max(k1, k3) / k2) if k2 > 0 else 1.0,
+        "idle_motion_penalty": max(1.0, k1 / k2) if k2 > 0 else 1.0,
     }
 
 
