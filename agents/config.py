@@ -446,8 +446,8 @@ def weight_factors(weights: Any) -> dict[str, float]:
       k3 x scale >= 4 k1 (weld set: x 20) best and final were solved in 5 of 5 seeds on paper and on paper_b
       (with the idle rule below as well: 5 of 5 and 4 of 5).
     - ``idle_motion_penalty`` x max(1, k1/k2): beside a welding term 5x the default (the weld set), an idle
-      robot's speed was cheap and the idle robots moved off from the others, 1.7-2.2 m per episode of the
-      6.6-6.8 m of the weld set's two runs over 1.3x the planner's path (paper_b seeds 2-3); with x 5 the
+      robot's speed was cheap and the idle robots moved off from the others, 1.7-2.3 m per episode of the
+      6.6-6.9 m of the weld set's two runs over 1.3x the planner's path (paper_b seeds 2-3); with x 5 the
       weld set's solved paths are 1.03-1.27x (docs/results.md, "Idle motion relative to the welding
       weight"). Relative to k3 as well (x 5 for the collision set) it shortened the collision set's paths on
       paper (1.02-1.11x, 5 of 5 solved) but broke its paper_b runs (seed 0's final welded every arc in 78 %
