@@ -425,43 +425,42 @@ def get_preset(name: str) -> TrainConfig:
         ) from None
 
 
-WEIGHT_RELATIVE_TRAIN_TASK: Mapping[str, str] = MappingProxyType({
-    "collision_penalty_scale": "max(1, k1/k3)",
-    "idle_motion_penalty": "max(1, k1/k2)",
+WEIGHT_RELATIVE_TRAIN_TASK: Mapping[str, tuple[int, int]] = MappingProxyType({
+    "collision_penalty_scale": (1, 3),
+    "idle_motion_penalty": (1, 2),
 })
-"""Training-only task options whose preset value is for the default weights (1, 1, 1) of eq. (2), each with the
-factor (of the weights k1, k2, k3) that scales it for other weights (:func:`weight_factors`); ``weldcell train
---help`` shows them so."""
+"""Training-only task options whose preset value is for the default weights (1, 1, 1) of eq. (2): an entry
+(a, b) scales the option by max(1, k_a / k_b) for other weights (:func:`weight_factors`; ``weldcell train
+--help`` shows :func:`weight_factor_formula`). Each keeps one ratio of the default, where the scaled r_c
+(eq. 5) is 4x the welding reward's weight and an idle robot's speed costs 1x:
+
+- ``collision_penalty_scale`` x max(1, k1/k3): raising k1 alone (the weld set, 5, 1, 1) shrank contact beside
+  welding to a fifth, and on paper seed 2 the final policy touched another robot in 7-9 % of episodes; with
+  k3 x scale >= 4 k1 (weld set: x 20) best and final were solved in 5 of 5 seeds on paper and on paper_b
+  (with the idle rule below as well: 5 of 5 and 4 of 5).
+- ``idle_motion_penalty`` x max(1, k1/k2): beside a welding term 5x the default (the weld set), an idle
+  robot's speed was cheap and the idle robots moved off from the others, 1.7-2.3 m per episode of the
+  6.6-6.9 m of the weld set's two runs over 1.3x the planner's path (paper_b seeds 2-3); with x 5 the
+  weld set's solved paths are 1.03-1.27x (docs/results.md, "Idle motion relative to the welding
+  weight"). Relative to k3 as well (x 5 for the collision set) it shortened the collision set's paths on
+  paper (1.02-1.11x, 5 of 5 solved) but broke its paper_b runs (seed 0's final welded every arc in 78 %
+  of episodes, seed 1 in at most 3 % of every evaluation after episode 130), so k3 is left out.
+
+Both are 1 for the equal, distance and collision sets."""
+
+
+def weight_factor_formula(name: str) -> str | None:
+    """The factor of the weights that scales the training-only option ``name`` (``"max(1, k1/k3)"``), None if none."""
+    ratio = WEIGHT_RELATIVE_TRAIN_TASK.get(name)
+    return None if ratio is None else f"max(1, k{ratio[0]}/k{ratio[1]})"
 
 
 def weight_factors(weights: Any) -> dict[str, float]:
-    """The factor of each :data:`WEIGHT_RELATIVE_TRAIN_TASK` option for the weights ``weights`` of eq. (2).
-
-    The presets' shapings were chosen with the default weights, where the scaled r_c (eq. 5) is 4x the welding
-    reward's weight and an idle robot's speed costs 1x. Another weight set moves the terms apart, and each
-    factor keeps one ratio of the default:
-
-    - ``collision_penalty_scale`` x max(1, k1/k3): raising k1 alone (the weld set, 5, 1, 1) shrank contact beside
-      welding to a fifth, and on paper seed 2 the final policy touched another robot in 7-9 % of episodes; with
-      k3 x scale >= 4 k1 (weld set: x 20) best and final were solved in 5 of 5 seeds on paper and on paper_b
-      (with the idle rule below as well: 5 of 5 and 4 of 5).
-    - ``idle_motion_penalty`` x max(1, k1/k2): beside a welding term 5x the default (the weld set), an idle
-      robot's speed was cheap and the idle robots moved off from the others, 1.7-2.3 m per episode of the
-      6.6-6.9 m of the weld set's two runs over 1.3x the planner's path (paper_b seeds 2-3); with x 5 the
-      weld set's solved paths are 1.03-1.27x (docs/results.md, "Idle motion relative to the welding
-      weight"). Relative to k3 as well (x 5 for the collision set) it shortened the collision set's paths on
-      paper (1.02-1.11x, 5 of 5 solved) but broke its paper_b runs (seed 0's final welded every arc in 78 %
-      of episodes, seed 1 in at most 3 % of every evaluation after episode 130), so k3 is left out.
-
-    Both are 1 for the equal, distance and collision sets. A zero weight leaves its rule at 1.
-    """
+    """The factor of each :data:`WEIGHT_RELATIVE_TRAIN_TASK` option for the weights ``weights`` of eq. (2); a zero k_b gives 1."""
     from weldcell.config import TaskConfig
 
-    k1, k2, k3 = TaskConfig(weights=weights).weights
-    return {
-        "collision_penalty_scale": max(1.0, k1 / k3) if k3 > 0 else 1.0,
-        "idle_motion_penalty": max(1.0, k1 / k2) if k2 > 0 else 1.0,
-    }
+    k = TaskConfig(weights=weights).weights
+    return {name: max(1.0, k[a - 1] / k[b - 1]) if k[b - 1] > 0 else 1.0 for name, (a, b) in WEIGHT_RELATIVE_TRAIN_TASK.items()}
 
 
 def train_task_options(preset: str, given: dict[str, Any]) -> dict[str, Any]:
@@ -481,5 +480,6 @@ def train_task_options(preset: str, given: dict[str, Any]) -> dict[str, Any]:
 
 __all__ = [
     "TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "DEFAULT_PRESET", "get_preset",
-    "TRAIN_TASK_OVERRIDES", "WEIGHT_RELATIVE_TRAIN_TASK", "train_task_options", "weight_factors", "EXECUTION_FIELDS",
+    "TRAIN_TASK_OVERRIDES", "WEIGHT_RELATIVE_TRAIN_TASK", "train_task_options", "weight_factors", "weight_factor_formula",
+    "EXECUTION_FIELDS",
 ]

@@ -18,8 +18,9 @@ below; the final checkpoint in 80-100 % (80 % once, 90-95 % four times; the same
 summary again after the critics' first-layer change, 2026-12-15 13:10). Again
 with the trainer of 2026-12-22 (189a185; avx2 gives this AMD machine's native
 runs): best 100 % in 40 of 40, final 100 % in 37, 70 % twice (seed 1, native
-and avx2), 80 % once (seed 5, plain kernels). The final is printed, not asserted: one change earlier (the pre-tanh penalty not
-yet masked for welding samples) it fell to 0 % in 2 of the 40 runs, so it is
+and avx2), 80 % once (seed 5, plain kernels). The final is printed, not
+asserted: one change earlier (the pre-tanh penalty not yet masked for welding
+samples) it fell to 0 % in 2 of the 40 runs, so it is
 not yet a property the learner holds on every CPU (docs/learner.md, "Why
 evaluations collapsed").
 """

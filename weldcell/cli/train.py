@@ -56,11 +56,11 @@ _ALGO_PRESETS = {"matd3": "matd3", "maddpg": "fast"}
 def _task_flag(name: str, value: object) -> str:
     """A task option as the flag that sets it: ``--task-x 0.03``, ``--task-x`` / ``--no-task-x`` for a bool, and
     the factor of the weights of eq. (2) that scales it (agents.config.WEIGHT_RELATIVE_TRAIN_TASK)."""
-    from agents.config import WEIGHT_RELATIVE_TRAIN_TASK
+    from agents.config import weight_factor_formula
 
     if isinstance(value, bool):
         return flag_name(name, "task-" if value else "no-task-")
-    factor = WEIGHT_RELATIVE_TRAIN_TASK.get(name)
+    factor = weight_factor_formula(name)
     return f"{flag_name(name, 'task-')} {value:g}" + (f" x {factor}" if factor else "")
 
 
