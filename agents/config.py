@@ -59,6 +59,20 @@ RATE_TOLERANCE = 1e-9
 """Rates are k / episodes: 98 of 100 must pass 0.98 whatever the float rounding of the mean (1 - 0.98 is 0.020000000000000018)."""
 
 
+def failed_rates(metrics: Mapping[str, Any]) -> tuple[str, ...]:
+    """The rates of the solved rule that ``metrics`` misses (``completion_rate``, ``obstacle_free_rate``,
+    ``robot_collision_rate``, in that order); empty: every rate holds. The makespan criterion needs greedy's
+    makespan and lives with the judging (``agents.study.failed_criteria``)."""
+    failed = []
+    if metrics["completion_rate"] < MIN_COMPLETION_RATE - RATE_TOLERANCE:
+        failed.append("completion_rate")
+    if metrics["obstacle_free_rate"] < MIN_OBSTACLE_FREE_RATE - RATE_TOLERANCE:
+        failed.append("obstacle_free_rate")
+    if metrics["robot_collision_rate"] > MAX_ROBOT_COLLISION_RATE + RATE_TOLERANCE:
+        failed.append("robot_collision_rate")
+    return tuple(failed)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything the MADDPG trainer needs, apart from the task and the scene."""
@@ -169,6 +183,8 @@ class TrainConfig:
     """Evaluate the deterministic policy every this many episodes (and at the end); 0 turns it off."""
     eval_episodes: int = 10
     """Episodes per evaluation during training (the best checkpoint is chosen by this score)."""
+    eval_confirm_episodes: int = 0
+    """Further episodes (the next start seeds) that an evaluation runs before its policy becomes the best checkpoint, when its eval_episodes meet the solved rule's rates and beat the best so far: the policy is then scored on all of them, so a lucky draw of eval_episodes does not pick best.pt; 0: off. eval.csv logs the evaluation's own episodes and, beside them, the confirmation's."""
     checkpoint_every_episodes: int = 50
     """Write the latest checkpoint every this many episodes (and at the end, and on Ctrl-C)."""
     keep_policies: bool = False
@@ -231,6 +247,7 @@ class TrainConfig:
             "critic_lr": (0.0 < self.critic_lr <= MAX_LEARNING_RATE, f"a learning rate in (0, {MAX_LEARNING_RATE:g}]"),
             "eval_every_episodes": (self.eval_every_episodes >= 0, "a whole number >= 0 (0 turns evaluation off)"),
             "eval_episodes": (self.eval_episodes >= 1, "a whole number >= 1"),
+            "eval_confirm_episodes": (self.eval_confirm_episodes >= 0, "a whole number >= 0 (0 turns the confirmation off)"),
             "checkpoint_every_episodes": (self.checkpoint_every_episodes >= 1, "a whole number >= 1"),
             "seed": (0 <= self.seed <= MAX_SEED, f"a whole number in 0..{MAX_SEED}"),
             "torch_threads": (self.torch_threads >= 0, "a whole number >= 0 (0: one per core)"),
@@ -350,8 +367,12 @@ FAST = dataclasses.replace(
 # the early policies dipped after the first solved one (5 of 10 seeds held >= 90 %); with both, over 10
 # seeds on paper (2026-12-22), best and final solved in 10 of 10 and every seed held (>= 97 %), time to
 # solve median 2.9 min, at most 3.6 (docs/results.md, "The slower average with the shared welding reward").
+# An evaluation whose 30 episodes meet the solved rule's rates and beat the best so far runs 70 more (start
+# seeds the judging never uses) before its policy becomes best.pt, and competes on all 100: on the 4-robot
+# generated cell a policy perfect on its 30 judged at 90 % obstacle-free, while the run's final was solved.
+# It costs about 1 s per confirmation (70 episodes side by side) and changes no training step.
 MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.0005, lr_decay_start=200,
-                            noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=20)
+                            noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=20, eval_confirm_episodes=70)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
 """Named presets selectable with ``weldcell train --preset``."""

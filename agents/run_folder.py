@@ -77,8 +77,13 @@ EVAL_FIELDS = (
     "updates",
     "wall_s",
     "contact_multiplier",
+    "selection_episodes",
+    "selection_success_rate",
+    "selection_robot_collision_rate",
 )
-"""Columns of eval.csv (wall_s: the run's training wall-clock when the evaluation ended; contact_multiplier: λ after it)."""
+"""Columns of eval.csv (wall_s: the run's training wall-clock when the evaluation ended; contact_multiplier: λ after it;
+selection_*: blank, or the episodes and rates the best checkpoint's selection scored when ``eval_confirm_episodes``
+ran: the evaluation's own and the confirmation's together)."""
 
 
 def metrics_fields(agents: Sequence[str]) -> list[str]:

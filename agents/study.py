@@ -42,7 +42,7 @@ from typing import Any
 
 import weldcell
 # The solved rule's thresholds live beside the learner's config, whose contact multiplier steers towards them.
-from agents.config import MAX_ROBOT_COLLISION_RATE, MIN_COMPLETION_RATE, MIN_OBSTACLE_FREE_RATE
+from agents.config import MAX_ROBOT_COLLISION_RATE, MIN_COMPLETION_RATE, MIN_OBSTACLE_FREE_RATE, failed_rates
 from agents.config import RATE_TOLERANCE as _RATE_TOLERANCE
 from weldcell.errors import CheckpointError, OptionError
 from weldcell.files import atomic_write
@@ -70,13 +70,7 @@ def failed_criteria(metrics: Mapping[str, Any], greedy_makespan: float | None) -
     makespan criterion. A greedy makespan of None (greedy completed nothing)
     leaves nothing to be slower than: the makespan criterion then holds.
     """
-    failed = []
-    if metrics["completion_rate"] < MIN_COMPLETION_RATE - _RATE_TOLERANCE:
-        failed.append("completion_rate")
-    if metrics["obstacle_free_rate"] < MIN_OBSTACLE_FREE_RATE - _RATE_TOLERANCE:
-        failed.append("obstacle_free_rate")
-    if metrics["robot_collision_rate"] > MAX_ROBOT_COLLISION_RATE + _RATE_TOLERANCE:
-        failed.append("robot_collision_rate")
+    failed = list(failed_rates(metrics))
     makespan = metrics["makespan_steps_mean"]
     if makespan is None or (greedy_makespan is not None and makespan > greedy_makespan + _RATE_TOLERANCE):
         failed.append("makespan_steps_mean")

@@ -57,7 +57,7 @@ import torch
 import weldcell
 from agents.buffer import ReplayBuffer
 from agents.nstep import NStepWindow
-from agents.config import MIN_COMPLETION_RATE, RATE_TOLERANCE, TrainConfig
+from agents.config import MIN_COMPLETION_RATE, RATE_TOLERANCE, TrainConfig, failed_rates
 from agents.maddpg import MADDPG, flushed_denormals, resolve_device, resolve_threads
 from agents.memory import available_memory_bytes, check_memory, estimate_memory  # noqa: F401  (re-exported)
 from agents.demonstrations import Demonstrator
@@ -66,7 +66,7 @@ from agents.policy import MADDPGPolicy
 from agents.run_folder import EVAL_FIELDS, RunFolder, RunLock, metrics_fields, task_options_dict  # noqa: F401  (RunLock re-exported)
 from weldcell.config import TaskConfig
 from weldcell.errors import CheckpointError, OptionError
-from weldcell.evaluation import evaluate, score
+from weldcell.evaluation import evaluate, score, summarize
 
 EVAL_SEED = 1_000_000
 """Reset seeds of the evaluations during training (fixed, so scores compare across checkpoints)."""
@@ -538,22 +538,32 @@ class Trainer:
         Every evaluation runs in full (no early stop), so eval.csv and TensorBoard
         hold the policy's real score at every checkpoint, good or bad.
         """
+        cfg = self.config
         policy = MADDPGPolicy(self.learner.policy_actors, self.agents, self.obs_dim, self.device, "training")
         # An interrupt may cut the rollouts short: the evaluation is then redone on resume (pending_eval).
         self.pending_eval = True
         with self._interruptible():
-            metrics = evaluate(self.eval_env, policy, self.config.eval_episodes, seed=EVAL_SEED).metrics
+            evaluation = evaluate(self.eval_env, policy, cfg.eval_episodes, seed=EVAL_SEED)
+            metrics, selected = evaluation.metrics, evaluation.metrics
+            confirm = cfg.eval_confirm_episodes > 0 and not failed_rates(metrics) and (
+                self.best_score is None or score(metrics) > self.best_score)
+            if confirm:  # looks solved and best: scored on more start seeds before it becomes best.pt
+                more = evaluate(self.eval_env, policy, cfg.eval_confirm_episodes, seed=EVAL_SEED + cfg.eval_episodes)
+                selected = summarize(evaluation.episodes + more.episodes, self.eval_env.config.time_limit_steps)
         self.pending_eval = False
-        if self.config.contact_multiplier_step > 0.0:
-            self.learner.contact_multiplier = next_contact_multiplier(self.learner.contact_multiplier, metrics, self.config)
-        current = score(metrics)
+        if cfg.contact_multiplier_step > 0.0:
+            self.learner.contact_multiplier = next_contact_multiplier(self.learner.contact_multiplier, metrics, cfg)
+        current = score(selected)
         improved = self.best_score is None or current > self.best_score
         if improved:
-            self.best_score, self.best_metrics = current, {**metrics, "episode": self.episode}
+            self.best_score, self.best_metrics = current, {**selected, "episode": self.episode}
             self.folder.save_best(self._payload())
         row = {k: metrics.get(k) for k in EVAL_FIELDS}
         row.update(episode=self.episode, episodes=metrics["episodes"], best=int(improved), env_steps=self.env_steps,
                    updates=self.learner.updates, wall_s=round(self.run_wall_s(), 3), contact_multiplier=self.learner.contact_multiplier)
+        if confirm:  # the score the selection compared: the evaluation's episodes and the confirmation's together
+            row.update(selection_episodes=selected["episodes"], selection_success_rate=selected["success_rate"],
+                       selection_robot_collision_rate=selected["robot_collision_rate"])
         self.folder.append_eval(row)
         if self.config.keep_policies:  # for curves and time-to-solve measured afterwards on other seeds
             self.folder.save_policy(self.episode, self._policy_payload())

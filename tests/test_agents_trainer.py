@@ -212,6 +212,43 @@ def test_every_evaluation_is_logged_in_full_and_kept_with_the_run_clock(tmp_path
         assert load_policy(path, device="cpu").agent_names == ["robot_a", "robot_b"]
 
 
+def test_an_evaluation_that_looks_solved_is_confirmed_on_more_episodes_before_it_is_best(tmp_path, scene, monkeypatch):
+    import agents.trainer as trainer_module
+    from weldcell.evaluation import Evaluation, summarize
+    from weldcell.rollout import EpisodeResult
+
+    def episode(seed: int, welded: bool) -> EpisodeResult:
+        return EpisodeResult(seed=seed, steps=10 if welded else 25, completed=welded, arcs_welded=2 if welded else 0,
+                             makespan_steps=10 if welded else None, obstacle_contact_steps=0, robot_contact_steps=0,
+                             returns=[0.0, 0.0], path_length_m=[0.0, 0.0])
+
+    # Per call: does each episode weld? Episode 2's own 2 look solved, its 3 more do not (2 of 5);
+    # episode 4's own weld 1 of 2 (not solved-looking: no confirmation, 0.5 beats 0.4); episode 6's all weld.
+    script = iter([[True, True], [False, False, False], [True, False], [True, True], [True, True, True]])
+    calls = []
+
+    def fake_evaluate(env, policy, episodes, seed=0, **kwargs):
+        welded = next(script)
+        assert len(welded) == episodes
+        calls.append((episodes, seed))
+        results = [episode(seed + k, w) for k, w in enumerate(welded)]
+        return Evaluation(policy="fake", scene="fake", metrics=summarize(results, 25), episodes=results)
+
+    monkeypatch.setattr(trainer_module, "evaluate", fake_evaluate)
+    config = dataclasses.replace(TINY, episodes=6, eval_every_episodes=2, eval_episodes=2, eval_confirm_episodes=3)
+    trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
+    trainer.train(progress=False)
+    seed = trainer_module.EVAL_SEED
+    assert calls == [(2, seed), (3, seed + 2), (2, seed), (2, seed), (3, seed + 2)]
+    rows = list(csv.DictReader(open(tmp_path / "run" / "eval.csv")))
+    assert [(r["episode"], r["success_rate"], r["best"]) for r in rows] == [("2", "1.0", "1"), ("4", "0.5", "1"), ("6", "1.0", "1")]
+    # eval.csv keeps each evaluation's own episodes; the selection's pooled score sits beside them.
+    assert [(r["selection_episodes"], r["selection_success_rate"]) for r in rows] == [("5", "0.4"), ("", ""), ("5", "1.0")]
+    assert trainer.best_metrics["episodes"] == 5 and trainer.best_metrics["episode"] == 6
+    with pytest.raises(OptionError, match="--eval-confirm-episodes"):
+        dataclasses.replace(config, eval_confirm_episodes=-1)
+
+
 def test_a_wall_clock_budget_stops_the_run_evaluated_and_saved_and_resume_extends_it(tmp_path, scene, monkeypatch):
     # A clock of one minute per episode, so the stop does not depend on this machine's speed.
     monkeypatch.setattr(Trainer, "run_wall_s", lambda self: 60.0 * self.episode)
