@@ -236,6 +236,8 @@ class Trainer:
             self.buffer_restored: bool | None = None
             self.pending_eval = False
             """An evaluation due at ``episode`` was cut short by an interrupt; train() runs it first."""
+            self.last_confirmation: dict[str, Any] | None = None
+            """The pooled metrics of the last evaluation's confirmation (``eval_confirm_episodes``); None when none ran."""
             self.wall_s_before = 0.0
             """Training wall-clock of the sessions before this one (from the checkpoint resumed)."""
             self._session_start = time.perf_counter()
@@ -551,6 +553,7 @@ class Trainer:
                 more = evaluate(self.eval_env, policy, cfg.eval_confirm_episodes, seed=EVAL_SEED + cfg.eval_episodes)
                 selected = summarize(evaluation.episodes + more.episodes, self.eval_env.config.time_limit_steps)
         self.pending_eval = False
+        self.last_confirmation = selected if confirm else None
         if cfg.contact_multiplier_step > 0.0:
             self.learner.contact_multiplier = next_contact_multiplier(self.learner.contact_multiplier, metrics, cfg)
         current = score(selected)
@@ -585,8 +588,14 @@ class Trainer:
             f"{metrics['completion_rate']:.0%}, obstacle-free {metrics['obstacle_free_rate']:.0%}), "
             f"robot-contact-free {metrics['robot_contact_free_rate']:.0%}, makespan "
             f"{'-' if makespan is None else f'{makespan:.1f}'} over {metrics['episodes']} episodes"
+            + (self._confirmation_words() if self.last_confirmation is not None else "")
             + ("  (best)" if improved else "")
         )
+
+    def _confirmation_words(self) -> str:
+        pooled = self.last_confirmation
+        return (f"; confirmed over {pooled['episodes']}: success {pooled['success_rate']:.0%}, "
+                f"robot-contact-free {pooled['robot_contact_free_rate']:.0%}")
 
     # --- the run's state: config.json and checkpoints --------------------------------
 

@@ -212,7 +212,7 @@ def test_every_evaluation_is_logged_in_full_and_kept_with_the_run_clock(tmp_path
         assert load_policy(path, device="cpu").agent_names == ["robot_a", "robot_b"]
 
 
-def test_an_evaluation_that_looks_solved_is_confirmed_on_more_episodes_before_it_is_best(tmp_path, scene, monkeypatch):
+def test_an_evaluation_that_looks_solved_is_confirmed_on_more_episodes_before_it_is_best(tmp_path, scene, monkeypatch, capsys):
     import agents.trainer as trainer_module
     from weldcell.evaluation import Evaluation, summarize
     from weldcell.rollout import EpisodeResult
@@ -238,6 +238,8 @@ def test_an_evaluation_that_looks_solved_is_confirmed_on_more_episodes_before_it
     config = dataclasses.replace(TINY, episodes=6, eval_every_episodes=2, eval_episodes=2, eval_confirm_episodes=3)
     trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
     trainer.train(progress=False)
+    shown = capsys.readouterr().out.splitlines()
+    assert [line for line in shown if "confirmed over 5: success 40%" in line] and [line for line in shown if "confirmed over 5: success 100%" in line]
     seed = trainer_module.EVAL_SEED
     assert calls == [(2, seed), (3, seed + 2), (2, seed), (2, seed), (3, seed + 2)]
     rows = list(csv.DictReader(open(tmp_path / "run" / "eval.csv")))
