@@ -401,7 +401,7 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # happened while idle. With -1 x speed (m/s) for an idle robot (10 seeds, 400 episodes): paths of the
     # solved checkpoints 1.04-1.30x the planner's (1.36-1.81x without), final checkpoint solved in 5 of
     # 10 (4), any policy solved in 7 (6), median time to solve 6.1 min (9.8, on a busier machine).
-    # x max(1, k1/k2) for other weights of eq. (2) (WEIGHT_RELATIVE_TRAIN_TASK): the weld set trains with x 5.
+    # x max(1, k1/k2, sqrt(k3/k2)) for other weights of eq. (2) (WEIGHT_RELATIVE_TRAIN_TASK): the weld set x 5, the collision set x 2.24.
     "idle_motion_penalty": 1.0,
     # r_c (eq. 5) scaled, and a free robot standing on the rest of a seam being welded charged r_c's
     # robot term as if it touched (the welder cannot steer round it). 10 seeds on paper, 400 episodes
@@ -446,42 +446,50 @@ def get_preset(name: str) -> TrainConfig:
         ) from None
 
 
-WEIGHT_RELATIVE_TRAIN_TASK: Mapping[str, tuple[int, int]] = MappingProxyType({
-    "collision_penalty_scale": (1, 3),
-    "idle_motion_penalty": (1, 2),
+WEIGHT_RELATIVE_TRAIN_TASK: Mapping[str, tuple[tuple[int, int, float], ...]] = MappingProxyType({
+    "collision_penalty_scale": ((1, 3, 1.0),),
+    "idle_motion_penalty": ((1, 2, 1.0), (3, 2, 0.5)),
 })
-"""Training-only task options whose preset value is for the default weights (1, 1, 1) of eq. (2): an entry
-(a, b) scales the option by max(1, k_a / k_b) for other weights (:func:`weight_factors`; ``weldcell train
---help`` shows :func:`weight_factor_formula`). Each keeps one ratio of the default, where the scaled r_c
-(eq. 5) is 4x the welding reward's weight and an idle robot's speed costs 1x:
+"""Training-only task options whose preset value is for the default weights (1, 1, 1) of eq. (2): an entry of
+terms (a, b, p) scales the option by max(1, (k_a/k_b)^p, ...) over its terms for other weights
+(:func:`weight_factors`; ``weldcell train --help`` shows :func:`weight_factor_formula`). Each keeps a ratio of
+the default, where the scaled r_c (eq. 5) is 4x the welding reward's weight and an idle robot's speed costs 1x:
 
 - ``collision_penalty_scale`` x max(1, k1/k3): raising k1 alone (the weld set, 5, 1, 1) shrank contact beside
   welding to a fifth, and on paper seed 2 the final policy touched another robot in 7-9 % of episodes; with
   k3 x scale >= 4 k1 (weld set: x 20) best and final were solved in 5 of 5 seeds on paper and on paper_b
   (with the idle rule below as well: 5 of 5 and 4 of 5).
-- ``idle_motion_penalty`` x max(1, k1/k2): beside a welding term 5x the default (the weld set), an idle
-  robot's speed was cheap and the idle robots moved off from the others, 1.7-2.3 m per episode of the
-  6.6-6.9 m of the weld set's two runs over 1.3x the planner's path (paper_b seeds 2-3); with x 5 the
-  weld set's solved paths are 1.03-1.27x (docs/results.md, "Idle motion relative to the welding
-  weight"). Relative to k3 as well (x 5 for the collision set) it shortened the collision set's paths on
-  paper (1.02-1.11x, 5 of 5 solved) but broke its paper_b runs (seed 0's final welded every arc in 78 %
-  of episodes, seed 1 in at most 3 % of every evaluation after episode 130), so k3 is left out.
+- ``idle_motion_penalty`` x max(1, k1/k2, sqrt(k3/k2)): beside a welding term 5x the default (the weld set), an
+  idle robot's speed was cheap and the idle robots moved off from the others, 1.7-2.3 m per episode of the
+  6.6-6.9 m of the weld set's two runs over 1.3x the planner's path (paper_b seeds 2-3); with x 5 the weld
+  set's solved paths are 1.03-1.27x (docs/results.md, "Idle motion relative to the welding weight"). Beside a
+  collision term 5x the default (the collision set) an idle robot keeps away from the others (paper_b seed 0:
+  1.24 m idle of 6.21, 1.39x); x 5 (k3/k2) shortened the set's paths on paper (1.02-1.11x, 5 of 5 solved) but
+  broke its paper_b runs (seed 0's final welded every arc in 78 % of episodes, seed 1 in at most 3 % of every
+  evaluation after episode 130), so the collision set takes the square root, x 2.24 (docs/results.md, "Idle
+  motion relative to the collision weight").
 
-Both are 1 for the equal, distance and collision sets."""
+Both are 1 for the equal and distance sets."""
+
+
+def _term(a: int, b: int, power: float) -> str:
+    ratio = f"k{a}/k{b}"
+    return ratio if power == 1.0 else f"sqrt({ratio})" if power == 0.5 else f"({ratio})^{power:g}"
 
 
 def weight_factor_formula(name: str) -> str | None:
     """The factor of the weights that scales the training-only option ``name`` (``"max(1, k1/k3)"``), None if none."""
-    ratio = WEIGHT_RELATIVE_TRAIN_TASK.get(name)
-    return None if ratio is None else f"max(1, k{ratio[0]}/k{ratio[1]})"
+    terms = WEIGHT_RELATIVE_TRAIN_TASK.get(name)
+    return None if terms is None else f"max(1, {', '.join(_term(*t) for t in terms)})"
 
 
 def weight_factors(weights: Any) -> dict[str, float]:
-    """The factor of each :data:`WEIGHT_RELATIVE_TRAIN_TASK` option for the weights ``weights`` of eq. (2); a zero k_b gives 1."""
+    """The factor of each :data:`WEIGHT_RELATIVE_TRAIN_TASK` option for the weights ``weights`` of eq. (2); a term with a zero k_b counts 1."""
     from weldcell.config import TaskConfig
 
     k = TaskConfig(weights=weights).weights
-    return {name: max(1.0, k[a - 1] / k[b - 1]) if k[b - 1] > 0 else 1.0 for name, (a, b) in WEIGHT_RELATIVE_TRAIN_TASK.items()}
+    return {name: max([1.0] + [(k[a - 1] / k[b - 1]) ** p for a, b, p in terms if k[b - 1] > 0])
+            for name, terms in WEIGHT_RELATIVE_TRAIN_TASK.items()}
 
 
 def train_task_options(preset: str, given: dict[str, Any]) -> dict[str, Any]:

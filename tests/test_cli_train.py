@@ -148,7 +148,7 @@ def test_the_preset_shapes_only_the_training_task_and_an_explicit_flag_wins(tmp_
 
 
 def test_the_presets_shapings_follow_the_weights(tmp_path, scene, capsys):
-    """agents.config.WEIGHT_RELATIVE_TRAIN_TASK: r_c x 4 max(1, k1/k3), idle motion x 1 max(1, k1/k2)."""
+    """agents.config.WEIGHT_RELATIVE_TRAIN_TASK: r_c x 4 max(1, k1/k3), idle motion x 1 max(1, k1/k2, sqrt(k3/k2))."""
     scales = {}
     for name, flags in {"weld": ("--weights-preset", "weld"), "collision": ("--weights", "1,1,5"), "distance": ("--weights", "1,5,1"),
                         "explicit": ("--weights-preset", "weld", "--task-collision-penalty-scale", "2", "--task-idle-motion-penalty", "0.5"),
@@ -157,12 +157,12 @@ def test_the_presets_shapings_follow_the_weights(tmp_path, scene, capsys):
         assert cli(capsys, "train", "--scene", str(scene), "--episodes", "1", "--out", str(run), *flags, *TINY)[0] == 0
         config = json.loads((run / "config.json").read_text())
         scales[name] = tuple((config["train_task"][k], config["task"][k]) for k in ("collision_penalty_scale", "idle_motion_penalty"))
-    assert scales == {"weld": ((20.0, 1.0), (5.0, 0.0)), "collision": ((4.0, 1.0), (1.0, 0.0)), "distance": ((4.0, 1.0), (1.0, 0.0)),
+    assert scales == {"weld": ((20.0, 1.0), (5.0, 0.0)), "collision": ((4.0, 1.0), (5 ** 0.5, 0.0)), "distance": ((4.0, 1.0), (1.0, 0.0)),
                       "explicit": ((2.0, 2.0), (0.5, 0.5)), "default": ((4.0, 1.0), (1.0, 0.0))}
     with pytest.raises(SystemExit):  # argparse's --help
         cli(capsys, "train", "--help")
     shown = "".join(capsys.readouterr().out.split())  # argparse wraps lines at spaces and hyphens
-    assert "--task-collision-penalty-scale4xmax(1,k1/k3)" in shown and "--task-idle-motion-penalty1xmax(1,k1/k2)" in shown
+    assert "--task-collision-penalty-scale4xmax(1,k1/k3)" in shown and "--task-idle-motion-penalty1xmax(1,k1/k2,sqrt(k3/k2))" in shown
 
 
 def test_algo_matd3_without_a_preset_takes_the_matd3_preset(tmp_path, scene, capsys):
