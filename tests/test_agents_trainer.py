@@ -251,6 +251,19 @@ def test_an_evaluation_that_looks_solved_is_confirmed_on_more_episodes_before_it
         dataclasses.replace(config, eval_confirm_episodes=-1)
 
 
+def test_the_confirmation_changes_no_training_step(tmp_path, scene, monkeypatch):
+    import agents.trainer as trainer_module
+
+    config = dataclasses.replace(TINY, episodes=6, eval_every_episodes=2, eval_episodes=2)
+    Trainer(config, scene, TASK, tmp_path / "plain", log=quiet).train(progress=False)
+    monkeypatch.setattr(trainer_module, "failed_rates", lambda metrics: ())  # every evaluation looks solved
+    confirmed = dataclasses.replace(config, eval_confirm_episodes=3)
+    Trainer(confirmed, scene, TASK, tmp_path / "confirmed", log=quiet).train(progress=False)
+    assert _rows(tmp_path / "plain") == _rows(tmp_path / "confirmed")  # the same episodes, rewards and paths
+    rows = list(csv.DictReader(open(tmp_path / "confirmed" / "eval.csv")))
+    assert rows and all(r["selection_episodes"] == "5" or r["best"] == "0" for r in rows)
+
+
 def test_a_wall_clock_budget_stops_the_run_evaluated_and_saved_and_resume_extends_it(tmp_path, scene, monkeypatch):
     # A clock of one minute per episode, so the stop does not depend on this machine's speed.
     monkeypatch.setattr(Trainer, "run_wall_s", lambda self: 60.0 * self.episode)
