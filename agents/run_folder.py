@@ -60,6 +60,9 @@ from weldcell.errors import CheckpointError, OptionError
 BUFFER_NAME, PREVIOUS_BUFFER_NAME, LOCK_NAME = "buffer.npz", "buffer.prev.npz", "train.lock"
 METRICS_NAME, EVAL_NAME = "metrics.csv", "eval.csv"
 
+SELECTION_FIELDS = ("episodes", "completion_rate", "obstacle_free_rate", "robot_collision_rate", "success_rate", "makespan_steps_censored_mean")
+"""The pooled metrics of a confirmed evaluation that eval.csv keeps (as ``selection_<name>``): enough to redo the selection."""
+
 EVAL_FIELDS = (
     "episode",
     "episodes",
@@ -77,9 +80,7 @@ EVAL_FIELDS = (
     "updates",
     "wall_s",
     "contact_multiplier",
-    "selection_episodes",
-    "selection_success_rate",
-    "selection_robot_collision_rate",
+    *(f"selection_{name}" for name in SELECTION_FIELDS),
 )
 """Columns of eval.csv (wall_s: the run's training wall-clock when the evaluation ended; contact_multiplier: λ after it;
 selection_*: blank, or the episodes and rates the best checkpoint's selection scored when ``eval_confirm_episodes``
@@ -418,4 +419,4 @@ class RunFolder:
         )
 
 
-__all__ = ["RunFolder", "RunLock", "EVAL_FIELDS", "metrics_fields", "task_options_dict", "saved_tasks"]
+__all__ = ["RunFolder", "RunLock", "EVAL_FIELDS", "SELECTION_FIELDS", "metrics_fields", "task_options_dict", "saved_tasks"]

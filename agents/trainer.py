@@ -63,7 +63,7 @@ from agents.memory import available_memory_bytes, check_memory, estimate_memory 
 from agents.demonstrations import Demonstrator
 from agents.noise import GaussianNoise
 from agents.policy import MADDPGPolicy
-from agents.run_folder import EVAL_FIELDS, RunFolder, RunLock, metrics_fields, task_options_dict  # noqa: F401  (RunLock re-exported)
+from agents.run_folder import EVAL_FIELDS, SELECTION_FIELDS, RunFolder, RunLock, metrics_fields, task_options_dict  # noqa: F401  (RunLock re-exported)
 from weldcell.config import TaskConfig
 from weldcell.errors import CheckpointError, OptionError
 from weldcell.evaluation import evaluate, score, summarize
@@ -164,6 +164,16 @@ def next_contact_multiplier(multiplier: float, metrics: Mapping[str, Any], confi
         multiplier *= math.exp(step)
     top = config.contact_multiplier_max
     return float(min(max(multiplier, 1.0 / top), top))
+
+
+def selection_key(metrics: Mapping[str, Any]) -> tuple[float, ...]:
+    """The order that picks ``best.pt``, compared key by key: meeting the solved rule's rates first
+    (:func:`agents.config.failed_rates`), then :func:`weldcell.evaluation.score` (success, robot-contact-free, -makespan).
+
+    Success alone first let a policy that welded 30 of 30 but touched another robot in 3 of them stay
+    best against a later one confirmed at 99 % success and 1 % contact over 100 episodes.
+    """
+    return (float(not failed_rates(metrics)), *score(metrics))
 
 
 def _episode_seed(seed: int, episode: int) -> int:
@@ -548,7 +558,7 @@ class Trainer:
             evaluation = evaluate(self.eval_env, policy, cfg.eval_episodes, seed=EVAL_SEED)
             metrics, selected = evaluation.metrics, evaluation.metrics
             confirm = cfg.eval_confirm_episodes > 0 and not failed_rates(metrics) and (
-                self.best_score is None or score(metrics) > self.best_score)
+                self.best_score is None or selection_key(metrics) > self.best_score)
             if confirm:  # looks solved and best: scored on more start seeds before it becomes best.pt
                 more = evaluate(self.eval_env, policy, cfg.eval_confirm_episodes, seed=EVAL_SEED + cfg.eval_episodes)
                 selected = summarize(evaluation.episodes + more.episodes, self.eval_env.config.time_limit_steps)
@@ -556,7 +566,7 @@ class Trainer:
         self.last_confirmation = selected if confirm else None
         if cfg.contact_multiplier_step > 0.0:
             self.learner.contact_multiplier = next_contact_multiplier(self.learner.contact_multiplier, metrics, cfg)
-        current = score(selected)
+        current = selection_key(selected)
         improved = self.best_score is None or current > self.best_score
         if improved:
             self.best_score, self.best_metrics = current, {**selected, "episode": self.episode}
@@ -565,8 +575,7 @@ class Trainer:
         row.update(episode=self.episode, episodes=metrics["episodes"], best=int(improved), env_steps=self.env_steps,
                    updates=self.learner.updates, wall_s=round(self.run_wall_s(), 3), contact_multiplier=self.learner.contact_multiplier)
         if confirm:  # the score the selection compared: the evaluation's episodes and the confirmation's together
-            row.update(selection_episodes=selected["episodes"], selection_success_rate=selected["success_rate"],
-                       selection_robot_collision_rate=selected["robot_collision_rate"])
+            row.update({f"selection_{k}": selected[k] for k in SELECTION_FIELDS})
         self.folder.append_eval(row)
         if self.config.keep_policies:  # for curves and time-to-solve measured afterwards on other seeds
             self.folder.save_policy(self.episode, self._policy_payload())
@@ -670,8 +679,10 @@ class Trainer:
         self.episode = int(progress["episode"])
         self.env_steps = int(progress["env_steps"])
         self.wall_s_before = float(progress.get("wall_s", 0.0))  # absent in run folders from before it was kept
-        self.best_score = tuple(progress["best_score"]) if progress["best_score"] is not None else None
         self.best_metrics = json.loads(progress["best_metrics"]) if progress["best_metrics"] else None
+        self.best_score = tuple(progress["best_score"]) if progress["best_score"] is not None else None
+        if self.best_metrics is not None:  # the key of the best's metrics: a run from before selection_key gets today's
+            self.best_score = selection_key(self.best_metrics)
         self.noise.rng.bit_generator.state = json.loads(progress["noise_rng"])
         torch.set_rng_state(progress["torch_rng"])
         self.pending_eval = bool(progress.get("pending_eval", False))

@@ -251,6 +251,38 @@ def test_an_evaluation_that_looks_solved_is_confirmed_on_more_episodes_before_it
         dataclasses.replace(config, eval_confirm_episodes=-1)
 
 
+def test_meeting_the_solved_rates_comes_first_in_the_selection(tmp_path, scene, monkeypatch):
+    """A policy confirmed at 99 % success and no contact over 100 episodes beats one that welded 2 of 2 but touched."""
+    import agents.trainer as trainer_module
+    from weldcell.evaluation import Evaluation, summarize
+    from weldcell.rollout import EpisodeResult
+
+    def episode(seed: int, welded: bool, touched: bool) -> EpisodeResult:
+        return EpisodeResult(seed=seed, steps=10 if welded else 25, completed=welded, arcs_welded=2 if welded else 0,
+                             makespan_steps=10 if welded else None, obstacle_contact_steps=0, robot_contact_steps=int(touched),
+                             returns=[0.0, 0.0], path_length_m=[0.0, 0.0])
+
+    # Episode 2: both weld, both touch (fails the rates: no confirmation); episode 4: 2 clean, then 98 more of
+    # which one does not weld (99 %, meets the rates); episode 6: 1 of 2 welds.
+    script = iter([[(True, True)] * 2, [(True, False)] * 2, [(False, False)] + [(True, False)] * 97, [(True, False), (False, False)]])
+
+    def fake_evaluate(env, policy, episodes, seed=0, **kwargs):
+        results = [episode(seed + k, w, t) for k, (w, t) in enumerate(next(script))]
+        assert len(results) == episodes
+        return Evaluation(policy="fake", scene="fake", metrics=summarize(results, 25), episodes=results)
+
+    monkeypatch.setattr(trainer_module, "evaluate", fake_evaluate)
+    config = dataclasses.replace(TINY, episodes=6, eval_every_episodes=2, eval_episodes=2, eval_confirm_episodes=98)
+    trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
+    trainer.train(progress=False)
+    rows = list(csv.DictReader(open(tmp_path / "run" / "eval.csv")))
+    assert [(r["episode"], r["best"], r["selection_success_rate"]) for r in rows] == [("2", "1", ""), ("4", "1", "0.99"), ("6", "0", "")]
+    assert trainer.best_metrics["episode"] == 4 and trainer.best_metrics["episodes"] == 100
+    resumed = Trainer(dataclasses.replace(config, episodes=8), scene, TASK, tmp_path / "run", resume=True, log=quiet)
+    assert resumed.best_score == trainer_module.selection_key(trainer.best_metrics)  # the key survives a resume
+    resumed.close()
+
+
 def test_the_confirmation_changes_no_training_step(tmp_path, scene, monkeypatch):
     import agents.trainer as trainer_module
 

@@ -104,7 +104,8 @@ def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = 
 
 
 def score(metrics: dict[str, Any]) -> tuple[float, float, float]:
-    """Order of merit used to pick the best checkpoint, compared key by key.
+    """Order of merit of a policy's evaluation, compared key by key (a learner's checkpoint selection may put
+    its own keys first, such as a solved rule's rates).
 
     1. the success rate (every arc welded, no obstacle touched): the welding targets;
     2. the fraction of episodes without robot-robot contact: a policy that never
