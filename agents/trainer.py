@@ -176,6 +176,11 @@ def selection_key(metrics: Mapping[str, Any]) -> tuple[float, ...]:
     return (float(not failed_rates(metrics)), *score(metrics))
 
 
+def _confirmation_words(pooled: Mapping[str, Any]) -> str:
+    """The training log's note on a confirmed evaluation."""
+    return f"; confirmed over {pooled['episodes']}: success {pooled['success_rate']:.0%}, robot-contact-free {pooled['robot_contact_free_rate']:.0%}"
+
+
 def _episode_seed(seed: int, episode: int) -> int:
     # Independent of the number of episodes before a resume: episode k always gets the same jitter.
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
@@ -246,8 +251,6 @@ class Trainer:
             self.buffer_restored: bool | None = None
             self.pending_eval = False
             """An evaluation due at ``episode`` was cut short by an interrupt; train() runs it first."""
-            self.last_confirmation: dict[str, Any] | None = None
-            """The pooled metrics of the last evaluation's confirmation (``eval_confirm_episodes``); None when none ran."""
             self.wall_s_before = 0.0
             """Training wall-clock of the sessions before this one (from the checkpoint resumed)."""
             self._session_start = time.perf_counter()
@@ -544,8 +547,9 @@ class Trainer:
 
     # --- evaluation -----------------------------------------------------------
 
-    def evaluate_now(self) -> tuple[dict[str, Any], bool]:
-        """Evaluate the deterministic actors on every evaluation episode; write best.pt if this is the best score so far.
+    def evaluate_now(self) -> tuple[dict[str, Any], bool, dict[str, Any] | None]:
+        """Evaluate the deterministic actors on every evaluation episode; write best.pt if this is the best so far
+        -> (the evaluation's metrics, whether best.pt was written, the confirmation's pooled metrics or None).
 
         Every evaluation runs in full (no early stop), so eval.csv and TensorBoard
         hold the policy's real score at every checkpoint, good or bad.
@@ -556,17 +560,18 @@ class Trainer:
         self.pending_eval = True
         with self._interruptible():
             evaluation = evaluate(self.eval_env, policy, cfg.eval_episodes, seed=EVAL_SEED)
-            metrics, selected = evaluation.metrics, evaluation.metrics
-            confirm = cfg.eval_confirm_episodes > 0 and not failed_rates(metrics) and (
-                self.best_score is None or selection_key(metrics) > self.best_score)
-            if confirm:  # looks solved and best: scored on more start seeds before it becomes best.pt
+            metrics, confirmation = evaluation.metrics, None
+            current = selection_key(metrics)
+            rates_met = current[0] > 0.0
+            if cfg.eval_confirm_episodes > 0 and rates_met and (self.best_score is None or current > self.best_score):
+                # Looks solved and best: scored on more start seeds before it becomes best.pt.
                 more = evaluate(self.eval_env, policy, cfg.eval_confirm_episodes, seed=EVAL_SEED + cfg.eval_episodes)
-                selected = summarize(evaluation.episodes + more.episodes, self.eval_env.config.time_limit_steps)
+                confirmation = summarize(evaluation.episodes + more.episodes, self.eval_env.config.time_limit_steps)
+                current = selection_key(confirmation)
         self.pending_eval = False
-        self.last_confirmation = selected if confirm else None
         if cfg.contact_multiplier_step > 0.0:
             self.learner.contact_multiplier = next_contact_multiplier(self.learner.contact_multiplier, metrics, cfg)
-        current = selection_key(selected)
+        selected = metrics if confirmation is None else confirmation
         improved = self.best_score is None or current > self.best_score
         if improved:
             self.best_score, self.best_metrics = current, {**selected, "episode": self.episode}
@@ -574,19 +579,19 @@ class Trainer:
         row = {k: metrics.get(k) for k in EVAL_FIELDS}
         row.update(episode=self.episode, episodes=metrics["episodes"], best=int(improved), env_steps=self.env_steps,
                    updates=self.learner.updates, wall_s=round(self.run_wall_s(), 3), contact_multiplier=self.learner.contact_multiplier)
-        if confirm:  # the score the selection compared: the evaluation's episodes and the confirmation's together
-            row.update({f"selection_{k}": selected[k] for k in SELECTION_FIELDS})
+        if confirmation is not None:  # what the selection compared: the evaluation's episodes and the confirmation's together
+            row.update({f"selection_{k}": confirmation[k] for k in SELECTION_FIELDS})
         self.folder.append_eval(row)
         if self.config.keep_policies:  # for curves and time-to-solve measured afterwards on other seeds
             self.folder.save_policy(self.episode, self._policy_payload())
-        return metrics, improved
+        return metrics, improved, confirmation
 
     def run_wall_s(self) -> float:
         """Wall-clock seconds this run has trained, over all its sessions (evaluations included)."""
         return self.wall_s_before + time.perf_counter() - self._session_start
 
     def _evaluate_and_report(self, writer: Any, bar: Any) -> None:
-        metrics, improved = self.evaluate_now()
+        metrics, improved, confirmation = self.evaluate_now()
         for key in ("completion_rate", "obstacle_free_rate", "success_rate", "robot_contact_free_rate", "makespan_steps_censored_mean"):
             writer.add_scalar(f"eval/{key}", metrics[key], self.episode)
         if self.config.contact_multiplier_step > 0.0:
@@ -597,14 +602,9 @@ class Trainer:
             f"{metrics['completion_rate']:.0%}, obstacle-free {metrics['obstacle_free_rate']:.0%}), "
             f"robot-contact-free {metrics['robot_contact_free_rate']:.0%}, makespan "
             f"{'-' if makespan is None else f'{makespan:.1f}'} over {metrics['episodes']} episodes"
-            + (self._confirmation_words() if self.last_confirmation is not None else "")
+            + (_confirmation_words(confirmation) if confirmation is not None else "")
             + ("  (best)" if improved else "")
         )
-
-    def _confirmation_words(self) -> str:
-        pooled = self.last_confirmation
-        return (f"; confirmed over {pooled['episodes']}: success {pooled['success_rate']:.0%}, "
-                f"robot-contact-free {pooled['robot_contact_free_rate']:.0%}")
 
     # --- the run's state: config.json and checkpoints --------------------------------
 
@@ -680,9 +680,8 @@ class Trainer:
         self.env_steps = int(progress["env_steps"])
         self.wall_s_before = float(progress.get("wall_s", 0.0))  # absent in run folders from before it was kept
         self.best_metrics = json.loads(progress["best_metrics"]) if progress["best_metrics"] else None
-        self.best_score = tuple(progress["best_score"]) if progress["best_score"] is not None else None
-        if self.best_metrics is not None:  # the key of the best's metrics: a run from before selection_key gets today's
-            self.best_score = selection_key(self.best_metrics)
+        # Derived from the best's metrics (saved with it), so a run from before selection_key gets today's key.
+        self.best_score = selection_key(self.best_metrics) if self.best_metrics is not None else None
         self.noise.rng.bit_generator.state = json.loads(progress["noise_rng"])
         torch.set_rng_state(progress["torch_rng"])
         self.pending_eval = bool(progress.get("pending_eval", False))
