@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 
-def update_throughput(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2, seconds: float = 10.0) -> float:
+def update_throughput(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2, seconds: float = 10.0, n_arcs: int | None = None) -> float:
     """MADDPG updates per second at ``config.batch_size`` (random data, torch's current thread count).
 
     Minibatches are drawn as in training (one index tensor per update; one
@@ -36,7 +36,7 @@ def update_throughput(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2
     from agents.buffer import ReplayBuffer
     from agents.maddpg import MADDPG
 
-    learner = MADDPG(n_agents, obs_dim, act_dim, config)
+    learner = MADDPG(n_agents, obs_dim, act_dim, config, n_arcs=n_arcs)
     rng = np.random.default_rng(0)
     buffer = ReplayBuffer(10_000, n_agents, obs_dim, act_dim, seed=0)
     rows = 5_000
@@ -54,7 +54,7 @@ def update_throughput(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2
 
 
 def update_floor_rows(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2, seconds: float = 10.0,
-                      batch_sizes: tuple[int, ...] = (128, 256, 1024)) -> list[dict[str, float]]:
+                      batch_sizes: tuple[int, ...] = (128, 256, 1024), n_arcs: int | None = None) -> list[dict[str, float]]:
     """Per batch size: updates/s, the update's GFLOP, the best bmm rate on its layer shapes, and time / floor.
 
     The matmul rate is measured right after the updates, in the same process
@@ -65,9 +65,9 @@ def update_floor_rows(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2
     rows = []
     for batch in batch_sizes:
         cfg = dataclasses.replace(config, batch_size=batch, buffer_size=max(config.buffer_size, batch))
-        rate = update_throughput(cfg, n_agents, obs_dim, act_dim, seconds=seconds)
-        flops = update_flops(cfg, n_agents, obs_dim, act_dim)
-        peak = matmul_rate(layer_shapes(cfg, n_agents, obs_dim, act_dim))
+        rate = update_throughput(cfg, n_agents, obs_dim, act_dim, seconds=seconds, n_arcs=n_arcs)
+        flops = update_flops(cfg, n_agents, obs_dim, act_dim, n_arcs)
+        peak = matmul_rate(layer_shapes(cfg, n_agents, obs_dim, act_dim, n_arcs))
         rows.append({"batch": batch, "updates_per_s": rate, "gflop": flops / 1e9, "matmul_gflops": peak / 1e9,
                      "floor_ratio": (1.0 / rate) / (flops / peak)})
     return rows
@@ -106,13 +106,14 @@ def learner_bench(
     config = get_preset(preset)
     env = weldcell.parallel_env(scene)
     n, obs_dim = len(env.possible_agents), int(env.observation_space(env.possible_agents[0]).shape[0])
+    n_arcs = len(env.scene.arcs)
     env.close()
     out(f"machine: {machine_line()}; torch {torch.__version__}, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}")
     out(f"scene {scene}: {n} robots, obs_dim {obs_dim}; preset {preset} ({config.algo})")
     out("threads  batch  updates/s  GFLOP/update  bmm GFLOP/s  time / arithmetic floor")
     for threads in torch_threads:
         torch.set_num_threads(threads)
-        for row in update_floor_rows(config, n, obs_dim, seconds=seconds):
+        for row in update_floor_rows(config, n, obs_dim, seconds=seconds, n_arcs=n_arcs):
             out(f"{threads:7d}  {row['batch']:5d}  {row['updates_per_s']:9.1f}  {row['gflop']:12.2f}  {row['matmul_gflops']:11.0f}  {row['floor_ratio']:.2f}x")
     torch.set_num_threads(resolve_threads(config.torch_threads))
     if episodes > 0:

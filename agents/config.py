@@ -42,6 +42,7 @@ def _plain(value: Any) -> str:
 
 
 ALGOS = ("maddpg", "matd3")
+CRITIC_INPUTS = ("observations", "state")
 """Learning algorithms of ``--algo``; MATD3 is MADDPG with TD3's twin critics (and, in its preset, delay and smoothing)."""
 DEMO_POLICIES = ("planner", "greedy")
 """Scripted policies that can demonstrate (TrainConfig.demo_policy); random shows nothing an untrained actor does not."""
@@ -82,6 +83,10 @@ class TrainConfig:
     """Hidden layer widths of each actor (ReLU); the output is tanh, so actions lie in [-1, 1]."""
     critic_hidden: tuple[int, ...] = (256, 128, 64)
     """Hidden layer widths of each centralised critic (ReLU); the output is one linear unit."""
+    critic_input: str = "observations"
+    """What each centralised critic sees beside the actions: observations (the N local observations side by side, the paper's x) or state (the cell's state once: every robot's own 6 numbers, each arc's welded flag and which robot welds it, 6N + m + Nm numbers; on one layout the same information, as the arcs and obstacles do not move)."""
+    share_weights: bool = False
+    """One actor and one critic (per twin head) for all robots, trained on every robot's samples; critic i's input lists robot i first (agents.networks). False: a network per robot (the paper)."""
 
     # --- algorithm ---
     algo: str = "maddpg"
@@ -226,6 +231,8 @@ class TrainConfig:
             "warmup_episodes": (self.warmup_episodes >= 0, "a whole number >= 0"),
             "demo_episodes": (self.demo_episodes >= 0, "a whole number >= 0 (0: no demonstrations)"),
             "demo_policy": (self.demo_policy in DEMO_POLICIES, f"one of {', '.join(DEMO_POLICIES)}"),
+            "critic_input": (self.critic_input in CRITIC_INPUTS and not (self.critic_input == "state" and self.share_weights),
+                             f"one of {', '.join(CRITIC_INPUTS)} (state not with --share-weights)"),
             "demo_bc_weight": (self.demo_bc_weight >= 0.0 and (self.demo_bc_weight == 0.0 or self.demo_episodes > 0),
                                "a number >= 0, and > 0 only with --demo-episodes > 0 (it clones the demonstrations)"),
             "noise_std_start": (self.noise_std_start >= 0.0, "a number >= 0"),

@@ -26,16 +26,19 @@ def _macs(widths: Sequence[int]) -> int:
     return sum(a * b for a, b in zip(widths, widths[1:]))
 
 
-def _widths(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int) -> tuple[list[int], list[int]]:
+def _widths(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int, n_arcs: int | None) -> tuple[list[int], list[int]]:
     """Layer widths of one actor and one centralised critic, input to output."""
-    return [obs_dim, *config.actor_hidden, act_dim], [n_agents * (obs_dim + act_dim), *config.critic_hidden, 1]
+    from agents.maddpg import critic_obs_dim
+
+    critic_in = critic_obs_dim(config, n_agents, obs_dim, n_arcs) + n_agents * act_dim
+    return [obs_dim, *config.actor_hidden, act_dim], [critic_in, *config.critic_hidden, 1]
 
 
-def update_flops(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int) -> float:
+def update_flops(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int, n_arcs: int | None = None) -> float:
     """FLOPs (2 per multiply-add) of the matrix products of one update, averaged over ``policy_delay`` updates."""
     n, s, heads = n_agents, config.batch_size, config.critic_heads
     m = n if config.sample_per_agent else 1  # minibatches per update
-    actor, critic = _widths(config, n_agents, obs_dim, act_dim)
+    actor, critic = _widths(config, n_agents, obs_dim, act_dim, n_arcs)
     a, c = _macs(actor), _macs(critic)
     a_first, c_first = actor[0] * actor[1], critic[0] * critic[1]
     # Critic step: target actions of every robot on every minibatch, the target critics, then the
@@ -47,10 +50,10 @@ def update_flops(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int)
     return 2.0 * (critic_step + actor_step / config.policy_delay)
 
 
-def layer_shapes(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int) -> list[tuple[int, int, int, int]]:
+def layer_shapes(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int, n_arcs: int | None = None) -> list[tuple[int, int, int, int]]:
     """(networks, batch, in, out) of every layer's batched product in an update."""
     n, s = n_agents, config.batch_size
-    actor, critic = _widths(config, n_agents, obs_dim, act_dim)
+    actor, critic = _widths(config, n_agents, obs_dim, act_dim, n_arcs)
     shapes = [(n, s, a, b) for a, b in zip(actor, actor[1:])]
     shapes += [(config.critic_heads * n, s, a, b) for a, b in zip(critic, critic[1:])]
     return shapes

@@ -26,6 +26,7 @@ from agents.buffer import Batch
 from agents.config import TrainConfig
 from agents.networks import Actors, Critics
 from weldcell.errors import OptionError
+from weldcell.observations import ARC_SIZE, SELF_SIZE
 
 
 def resolve_device(device: str) -> torch.device:
@@ -117,6 +118,15 @@ def flushed_denormals() -> Iterator[None]:
             torch.set_flush_denormal(False)
 
 
+def critic_obs_dim(config: TrainConfig, n_agents: int, obs_dim: int, n_arcs: int | None = None) -> int:
+    """Width of what a critic sees beside the actions: N obs_dim, or with ``critic_input`` state 6N + m + Nm."""
+    if config.critic_input != "state":
+        return n_agents * obs_dim
+    if n_arcs is None:
+        raise ValueError("critic_input state needs the scene's number of arcs (MADDPG(..., n_arcs=m))")
+    return n_agents * SELF_SIZE + n_arcs * (n_agents + 1)
+
+
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """θ' ← τθ + (1-τ)θ' for every parameter (Algorithm 1, line 17)."""
     with torch.no_grad():  # t + τ(s - t), one call over all tensors (as torch.optim's foreach paths do)
@@ -148,15 +158,19 @@ def clip_grad_norm_per_agent_(params: Sequence[nn.Parameter], max_norm: float) -
 class MADDPG:
     """Actors, critics, their targets and optimisers for ``n_agents`` robots."""
 
-    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, config: TrainConfig, device: str | torch.device = "cpu") -> None:
-        self.n_agents, self.obs_dim, self.act_dim = n_agents, obs_dim, act_dim
+    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, config: TrainConfig, device: str | torch.device = "cpu",
+                 n_arcs: int | None = None) -> None:
+        """``n_arcs``: the scene's arcs, needed with ``critic_input`` state (where each arc's flags sit in an observation)."""
+        self.n_agents, self.obs_dim, self.act_dim, self.n_arcs = n_agents, obs_dim, act_dim, n_arcs
         self.config = config
         keep_freed_memory()
         self.device = torch.device(device)
         n = n_agents
-        self.actors = Actors(n, obs_dim, act_dim, config.actor_hidden).to(self.device)
+        shared = config.share_weights
+        self.actors = Actors(n, obs_dim, act_dim, config.actor_hidden, shared=shared).to(self.device)
         heads = config.critic_heads
-        self.critics = Critics(n, n * obs_dim, n * act_dim, config.critic_hidden, heads).to(self.device)
+        self._state_index = self._state_columns(n_arcs) if config.critic_input == "state" else None
+        self.critics = Critics(n, critic_obs_dim(config, n, obs_dim, n_arcs), n * act_dim, config.critic_hidden, heads, shared=shared).to(self.device)
         self.target_actors = copy.deepcopy(self.actors).requires_grad_(False)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         # The policy that is evaluated, checkpointed as best.pt and shipped: the online actors, or a
@@ -168,12 +182,20 @@ class MADDPG:
         self._index = torch.arange(n, device=self.device)
         # own_slot[i, :, k] is True when k == i: in critic i's input, robot i's action slot.
         self._own_slot = torch.eye(n, dtype=torch.bool, device=self.device).view(n, 1, n, 1)
+        # _robot_first[i] = i, i+1, .., i-1 (mod N): the robots in shared critic i's input, robot i first.
+        self._robot_first = (self._index.view(n, 1) + self._index.view(1, n)) % n
         self.updates = 0
         """Number of completed calls of :meth:`update`."""
         self.lr_factor = 1.0
         """The learning rates' current fraction of the config's (:meth:`set_lr_factor`)."""
         self.contact_multiplier = 1.0
         """λ: the TD targets see r + (λ - 1) k3 r_c, the collision part rescaled (the trainer's contact constraint; 1: eq. 2 as stored)."""
+
+    def _state_columns(self, n_arcs: int | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Where the state's numbers sit in an observation row (weldcell.observations): arc j's welded flag and its welded-by-me-now flag."""
+        critic_obs_dim(self.config, self.n_agents, self.obs_dim, n_arcs)  # raises without n_arcs
+        first = SELF_SIZE + ARC_SIZE * torch.arange(n_arcs, device=self.device)
+        return first + 4, first + 6
 
     @property
     def policy_actors(self) -> Actors:
@@ -221,7 +243,8 @@ class MADDPG:
         """L(θ_i) = mean_j (y^j - Q_i(x^j, a^j))² for every robot i -> (N,) (lines 12-13)."""
         with torch.no_grad():
             # With twin critics the smaller of the two target values (clipped double-Q).
-            next_q = self.target_critics(b.next_obs.flatten(2), self.target_actions(b.next_obs, b.next_acting)).min(dim=0).values
+            next_actions = self.target_actions(b.next_obs, b.next_acting).unflatten(2, (self.n_agents, self.act_dim))
+            next_q = self.target_critics(self.critic_obs(b.next_obs), self.joint(next_actions)).min(dim=0).values
             rewards = b.rewards
             if self.contact_multiplier != 1.0:  # the contact constraint: k3 r_c (stored beside r) weighs λ times
                 rewards = rewards + (self.contact_multiplier - 1.0) * b.costs
@@ -231,7 +254,7 @@ class MADDPG:
             # An n-step row bootstraps with γ^h (h = its horizon, agents.nstep); one-step rows keep line 12 as it is.
             gamma = self.config.gamma if self.config.n_step == 1 else self.config.gamma ** b.horizon.expand(self.n_agents, -1)
             y = td_target(rewards, next_q, b.terminated.expand(self.n_agents, -1), gamma)
-        q = self.critics(b.obs.flatten(2), b.actions.flatten(2))  # (heads, N, S)
+        q = self.critics(self.critic_obs(b.obs), self.joint(b.actions))  # (heads, N, S)
         return (y - q).pow(2).mean(dim=2).sum(dim=0)
 
     def actor_losses(self, b: Batch) -> torch.Tensor:
@@ -271,7 +294,7 @@ class MADDPG:
     def _first_q_with_own(self, b: Batch, own: torch.Tensor) -> torch.Tensor:
         """Q_i1(x, a_1..own_i..a_N) for every robot i -> (N, S): only a_i is replaced, by own (N, S, act_dim)."""
         actions = torch.where(self._own_slot, own.unsqueeze(2), b.actions)  # (N, S, N, act_dim)
-        return self.critics(b.obs.flatten(2), actions.flatten(2), heads=1)[0]  # the first head only
+        return self.critics(self.critic_obs(b.obs), self.joint(actions), heads=1)[0]  # the first head only
 
     @torch.no_grad()
     def target_actions(self, next_obs: torch.Tensor, next_acting: torch.Tensor | None = None) -> torch.Tensor:
@@ -291,6 +314,25 @@ class MADDPG:
         if next_acting is not None:
             actions = actions * next_acting.unsqueeze(-1)
         return actions.flatten(2)
+
+    def critic_obs(self, obs: torch.Tensor) -> torch.Tensor:
+        """What the critics see of observations (M, S, N, obs_dim): :meth:`joint` of them, or with ``critic_input``
+        state (M, S, 6N + m + Nm): each robot's own block, each arc's welded flag (robot 0's copy: every robot's is
+        the same) and, per robot, which arcs it welds now."""
+        if self._state_index is None:
+            return self.joint(obs)
+        welded, mine = self._state_index
+        return torch.cat([obs[..., :SELF_SIZE].flatten(2), obs[:, :, 0, welded], obs[..., mine].flatten(2)], dim=-1)
+
+    def joint(self, t: torch.Tensor) -> torch.Tensor:
+        """The critics' input from per-robot rows: (M, S, N, d) -> (M, S, N*d), the robots in index order;
+        with shared critics (M', S, N*d), M' = N, row i listing robot i first (i, i+1, .., i-1), so the one
+        network tells robot i's value apart by position alone."""
+        if not self.config.share_weights:
+            return t.flatten(2)
+        rows = self._index.view(-1, 1)
+        rolled = t.expand(self.n_agents, *t.shape[1:])[rows, :, self._robot_first]  # (N, N, S, d): [i, k] is robot i+k
+        return rolled.transpose(1, 2).flatten(2)
 
     def _own(self, t: torch.Tensor) -> torch.Tensor:
         """Robot i's entry of robot i's minibatch: (M, S, N, ...) -> (N, S, ...)."""
@@ -313,7 +355,9 @@ class MADDPG:
         # Summing the per-robot losses gives each robot the gradient of its own
         # loss. inputs= keeps the actor loss out of the critics' gradients.
         params = list(net.parameters())
-        losses.sum().backward(inputs=params)
+        # A shared network (share_weights) takes the robots' mean: the gradient of one robot's size, which the
+        # clip below is set for; separate networks each get their own loss's gradient from the sum.
+        (losses.mean() if self.config.share_weights else losses.sum()).backward(inputs=params)
         if self.config.grad_clip_norm > 0.0:
             clip_grad_norm_per_agent_(params, self.config.grad_clip_norm)
         optim.step()

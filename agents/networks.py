@@ -8,6 +8,14 @@ The N robots' networks are independent (no shared weights) but are kept as
 stacked tensors with a leading robot dimension, so one batched matrix product
 (``torch.baddbmm``) evaluates all N at once: the same numbers as N separate
 ``nn.Linear`` stacks, with a third of the calls. Row i is robot i's network.
+
+With ``shared=True`` (``TrainConfig.share_weights``) there is one actor and one
+critic per head for every robot: the robots' rows are folded into the batch
+(N rows of B samples become one of N*B), so each update trains the shared
+network on every robot's samples. The robots are alike and their observations
+are egocentric (``weldcell.observations``), so the actor needs no robot index;
+the critic tells robot i apart by its input, which the learner orders robot i
+first (``agents.maddpg.MADDPG.joint``).
 """
 
 from __future__ import annotations
@@ -52,18 +60,23 @@ class Actors(nn.Module):
     """μ_1..μ_N: own observations (N, B, obs_dim) -> forces (N, B, act_dim) in [-1, 1].
 
     Robot i's actor sees only its own observation o_i (decentralised execution).
+    ``shared``: one actor for every robot (row 0 of each weight), applied to each robot's row.
     """
 
-    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 128)) -> None:
+    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 128), shared: bool = False) -> None:
         super().__init__()
-        self.net = agent_mlp(n_agents, obs_dim, hidden, act_dim)
+        self.n_agents, self.shared = n_agents, shared
+        self.net = agent_mlp(1 if shared else n_agents, obs_dim, hidden, act_dim)
 
     def pre_activation(self, obs: torch.Tensor) -> torch.Tensor:
         """The outputs before tanh (for the optional saturation penalty)."""
+        if self.shared:  # every robot's rows through the one network: (N, B, d) -> (1, N*B, d)
+            n, b, d = obs.shape
+            return self.net(obs.reshape(1, n * b, d)).view(n, b, -1)
         return self.net(obs)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.net(obs))
+        return torch.tanh(self.pre_activation(obs))
 
 
 class Critics(nn.Module):
@@ -78,14 +91,18 @@ class Critics(nn.Module):
     the actor loss, whose actions differ per critic, multiplies only the small action part per critic.
     (One (B, in) x (in, K*out) product instead measured ~30 % slower with the next layer and the
     backward included: its weight must be copied into that shape and its output read transposed.)
+
+    ``shared``: one network per head for every robot; its inputs must then be one row per robot
+    (M = N), each ordered that robot first (``agents.maddpg.MADDPG.joint``).
     """
 
     def __init__(
-        self, n_agents: int, joint_obs_dim: int, joint_act_dim: int, hidden: Sequence[int] = (256, 128, 64), n_heads: int = 1
+        self, n_agents: int, joint_obs_dim: int, joint_act_dim: int, hidden: Sequence[int] = (256, 128, 64), n_heads: int = 1,
+        shared: bool = False,
     ) -> None:
         super().__init__()
-        self.n_agents, self.n_heads, self.joint_obs_dim = n_agents, n_heads, joint_obs_dim
-        self.net = agent_mlp(n_heads * n_agents, joint_obs_dim + joint_act_dim, hidden, 1)
+        self.n_agents, self.n_heads, self.joint_obs_dim, self.shared = n_agents, n_heads, joint_obs_dim, shared
+        self.net = agent_mlp(n_heads * (1 if shared else n_agents), joint_obs_dim + joint_act_dim, hidden, 1)
 
     def forward(self, joint_obs: torch.Tensor, joint_act: torch.Tensor, heads: int | None = None) -> torch.Tensor:
         """``heads``: evaluate only the first this many heads of every robot (all when None) -> (heads, N, B).
@@ -93,9 +110,11 @@ class Critics(nn.Module):
         The actor loss needs head 0 alone; evaluating the twin too would double its critic work
         (forward and backward) for a value that is thrown away.
         """
+        heads = self.n_heads if heads is None else heads
+        if self.shared:
+            return self._shared_forward(joint_obs, joint_act, heads)
         first = self.net[0]
         d = self.joint_obs_dim
-        heads = self.n_heads if heads is None else heads
         k = heads * self.n_agents  # networks h*N + i for h < heads come first
         weight, bias = first.weight[:k], first.bias[:k]
         # Network h*N + i is head h of robot i; input row i goes to robot i's heads.
@@ -111,3 +130,14 @@ class Critics(nn.Module):
         for layer in self.net[1:]:
             h = layer(h, k) if isinstance(layer, AgentLinear) else layer(h)
         return h.view(heads, self.n_agents, -1)
+
+    def _shared_forward(self, joint_obs: torch.Tensor, joint_act: torch.Tensor, heads: int) -> torch.Tensor:
+        """The shared heads over every robot's row: (N, B, ·) inputs -> (heads, N, B)."""
+        n, b = self.n_agents, joint_obs.shape[1]
+        if joint_obs.shape[0] != n or joint_act.shape[0] not in (1, n):
+            raise ValueError(f"shared critics take one input row per robot ({n}), got {joint_obs.shape[0]} and {joint_act.shape[0]}")
+        xa = torch.cat([joint_obs, joint_act.expand(n, -1, -1)], dim=-1)
+        h = xa.reshape(1, n * b, -1).expand(heads, -1, -1)  # every robot's rows through each head
+        for layer in self.net:
+            h = layer(h, heads) if isinstance(layer, AgentLinear) else layer(h)
+        return h.view(heads, n, b)

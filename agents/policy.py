@@ -79,7 +79,7 @@ def policy_from_payload(payload: dict[str, Any], device: torch.device | str = "c
     """Build the deterministic policy from a loaded checkpoint payload."""
     config = TrainConfig.from_dict(payload["config"])
     obs_dim, act_dim = int(payload["obs_dim"]), int(payload["act_dim"])
-    actors = Actors(len(payload["agents"]), obs_dim, act_dim, config.actor_hidden)
+    actors = Actors(len(payload["agents"]), obs_dim, act_dim, config.actor_hidden, shared=config.share_weights)
     try:
         learner = payload["learner"]
         # The Polyak-averaged actors are the policy when the run kept them (policy_average_tau).

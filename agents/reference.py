@@ -2,7 +2,10 @@
 
 Every robot has its own ``nn.Sequential`` actor and critics, and every loss
 is written out for one robot at a time with Python loops, the way Algorithm 1
-reads (lines 12-15). Nothing here is fast or used in training: the tests
+reads (lines 12-15). With ``share_weights`` every robot gets a copy of the one
+network (the batched learner's gradient is then the robots' mean), and critic
+i's input lists robot i first; with ``critic_input`` state it is built from
+the observation rows number by number (:meth:`ReferenceLearner.critic_x`). Nothing here is fast or used in training: the tests
 copy the batched learner's weights into a :class:`ReferenceLearner`, feed
 both the same minibatch and compare losses and gradients.
 """
@@ -40,12 +43,14 @@ class ReferenceLearner:
     def __init__(self, learner) -> None:
         self.config: TrainConfig = learner.config
         n, heads = learner.n_agents, self.config.critic_heads
-        self.n_agents, self.heads = n, heads
-        self.actors = [_mlp(learner.actors.net, i) for i in range(n)]
-        self.target_actors = [_mlp(learner.target_actors.net, i) for i in range(n)]
-        # Network h*N + i of the stack is head h of robot i.
-        self.critics = [[_mlp(learner.critics.net, h * n + i) for h in range(heads)] for i in range(n)]
-        self.target_critics = [[_mlp(learner.target_critics.net, h * n + i) for h in range(heads)] for i in range(n)]
+        self.n_agents, self.heads, self.n_arcs = n, heads, learner.n_arcs
+        shared = self.config.share_weights
+        self.actors = [_mlp(learner.actors.net, 0 if shared else i) for i in range(n)]
+        self.target_actors = [_mlp(learner.target_actors.net, 0 if shared else i) for i in range(n)]
+        # Network h*N + i of the stack is head h of robot i (shared: network h is head h of every robot).
+        row = (lambda h, i: h) if shared else (lambda h, i: h * n + i)
+        self.critics = [[_mlp(learner.critics.net, row(h, i)) for h in range(heads)] for i in range(n)]
+        self.target_critics = [[_mlp(learner.target_critics.net, row(h, i)) for h in range(heads)] for i in range(n)]
         self.contact_multiplier = learner.contact_multiplier
 
     def target(self, i: int, b: Batch, target_noise: torch.Tensor | None = None) -> torch.Tensor:
@@ -58,7 +63,7 @@ class ReferenceLearner:
                 if target_noise is not None:  # TD3's smoothing, with the noise given
                     a = (a + target_noise[:, k]).clamp(-1.0, 1.0)
                 next_actions.append(a * b.next_acting[:, k : k + 1])  # a welding robot's action is ignored
-            xa = torch.cat([b.next_obs.flatten(1), torch.cat(next_actions, dim=1)], dim=1)
+            xa = self.critic_x(i, b.next_obs, next_actions)
             next_q = torch.stack([q(xa).squeeze(-1) for q in self.target_critics[i]]).min(dim=0).values
             rewards = b.rewards + (self.contact_multiplier - 1.0) * b.costs  # k3 r_c weighs λ times
             reward = rewards.mean(dim=1) if cfg.shared_reward else rewards[:, i]
@@ -68,7 +73,7 @@ class ReferenceLearner:
     def critic_loss(self, i: int, b: Batch, target_noise: torch.Tensor | None = None) -> torch.Tensor:
         """Σ_h mean_j (y^j - Q_ih(x^j, a^j))² (line 13)."""
         y = self.target(i, b, target_noise)
-        xa = torch.cat([b.obs.flatten(1), b.actions.flatten(1)], dim=1)
+        xa = self.critic_x(i, b.obs, [b.actions[:, k] for k in range(self.n_agents)])
         return sum(((y - q(xa).squeeze(-1)) ** 2).mean() for q in self.critics[i])
 
     def actor_loss(self, i: int, b: Batch) -> torch.Tensor:
@@ -92,7 +97,23 @@ class ReferenceLearner:
     def _first_q_with_own(self, i: int, b: Batch, own: torch.Tensor) -> torch.Tensor:
         """Q_i1(x, a_1..own..a_N): robot i's first critic with only a_i replaced by own (S, act_dim)."""
         actions = [own if k == i else b.actions[:, k] for k in range(self.n_agents)]
-        return self.critics[i][0](torch.cat([b.obs.flatten(1), torch.cat(actions, dim=1)], dim=1)).squeeze(-1)
+        return self.critics[i][0](self.critic_x(i, b.obs, actions)).squeeze(-1)
+
+    def critic_x(self, i: int, obs: torch.Tensor, actions: Sequence[torch.Tensor]) -> torch.Tensor:
+        """Critic i's input (S, ·) from observations (S, N, obs_dim) and each robot's actions (S, act_dim).
+
+        The observations side by side, or with ``critic_input`` state: each robot's own 6 numbers, each arc's
+        welded flag (robot 0's row), then for each robot whether it welds each arc now; then the actions.
+        With ``share_weights`` the robots are listed i, i+1, .., i-1.
+        """
+        n = self.n_agents
+        robots = [(i + k) % n for k in range(n)] if self.config.share_weights else list(range(n))
+        if self.config.critic_input == "state":
+            arc = [6 + 7 * j for j in range(self.n_arcs)]  # weldcell.observations: self 6, then 7 per arc
+            parts = [obs[:, k, :6] for k in robots] + [obs[:, 0, [a + 4 for a in arc]]] + [obs[:, k, [a + 6 for a in arc]] for k in robots]
+        else:
+            parts = [obs[:, k] for k in robots]
+        return torch.cat(parts + [actions[k] for k in robots], dim=1)
 
     def gradients(self, loss: torch.Tensor, networks: Sequence[nn.Module]) -> list[torch.Tensor]:
         """d loss / d parameters of ``networks``, in their order."""

@@ -235,7 +235,7 @@ class Trainer:
         self.folder.take()
         try:
             seeds = np.random.SeedSequence(config.seed).spawn(2)
-            self.learner = MADDPG(n, self.obs_dim, self.act_dim, config, self.device)
+            self.learner = MADDPG(n, self.obs_dim, self.act_dim, config, self.device, n_arcs=len(self.eval_env.scenes[0].arcs))
             self.buffer = ReplayBuffer(config.buffer_size, n, self.obs_dim, self.act_dim, seed=seeds[0])
             self.noise = GaussianNoise(
                 config.noise_std_start, config.noise_std_end, config.noise_decay_episodes, seed=seeds[1], correlation=config.noise_correlation

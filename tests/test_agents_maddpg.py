@@ -415,3 +415,95 @@ def test_lr_decay_schedule_by_hand():
         TrainConfig(lr_decay_start=-1)
     with pytest.raises(OptionError, match="--policy-average-tau"):
         TrainConfig(policy_average_tau=1.5)
+
+
+# --- one network for every robot (share_weights) ---
+
+SHARED = dataclasses.replace(SMALL, algo="matd3", share_weights=True)
+
+
+def test_shared_weights_keep_one_actor_and_one_critic_per_head():
+    learner = MADDPG(3, 4, 2, SHARED)
+    assert learner.actors.net[0].weight.shape == (1, 4, 8)
+    assert learner.critics.net[0].weight.shape == (2, 3 * 4 + 3 * 2, 8)  # the twin heads, no robot axis
+    obs = torch.randn(3, 5, 4)
+    mu = learner.actors(obs)
+    a0, a1 = learner.actors.net[0], learner.actors.net[-1]
+    for i in range(3):  # every robot's rows go through row 0
+        torch.testing.assert_close(mu[i], torch.tanh(torch.relu(obs[i] @ a0.weight[0] + a0.bias[0]) @ a1.weight[0] + a1.bias[0]))
+
+
+def test_shared_critic_i_lists_robot_i_first():
+    learner = MADDPG(3, 2, 2, SHARED)
+    robots = torch.tensor([10.0, 20.0, 30.0]).view(1, 1, 3, 1).expand(1, 4, 3, 2)  # (M=1, S, N, d): robot k's value
+    joint = learner.joint(robots)
+    assert joint.shape == (3, 4, 6)
+    for i, order in enumerate(([10, 20, 30], [20, 30, 10], [30, 10, 20])):
+        assert joint[i, 0].tolist() == [v for v in order for _ in range(2)]
+    per_robot = torch.arange(3.0).view(3, 1, 1, 1) + robots  # M = N: row i's own data (a minibatch per robot)
+    assert learner.joint(per_robot)[1, 0, ::2].tolist() == [21.0, 31.0, 11.0]
+    assert torch.equal(MADDPG(3, 2, 2, SMALL).joint(robots), robots.flatten(2))  # separate critics: index order
+
+
+def test_shared_networks_give_a_relabelled_robot_the_same_values():
+    # Renumbering the robots cyclically (robot k becomes k-1) moves each robot's actions and critic values
+    # with it: one network, told apart by position alone, has no favourite robot.
+    learner = MADDPG(3, 4, 2, dataclasses.replace(SHARED, target_noise_std=0.0))  # no noise: exact targets
+    batch = learner._stack(_batch(n_agents=3, obs_dim=4))
+    moved = Batch(*(t.roll(-1, dims=2) if f in ("obs", "actions", "rewards", "next_obs") else t
+                    for f, t in ((f, getattr(batch, f)) for f in Batch.__dataclass_fields__)))
+    q = learner.critics(learner.joint(batch.obs), learner.joint(batch.actions))
+    q_moved = learner.critics(learner.joint(moved.obs), learner.joint(moved.actions))
+    torch.testing.assert_close(q_moved, q.roll(-1, dims=1))
+    torch.testing.assert_close(learner.critic_losses(moved), learner.critic_losses(batch).roll(-1))
+    torch.testing.assert_close(learner.actor_losses(moved), learner.actor_losses(batch).roll(-1))
+    unshared = MADDPG(3, 4, 2, dataclasses.replace(SHARED, share_weights=False))
+    q_separate = unshared.critics(unshared.joint(batch.obs), unshared.joint(batch.actions))
+    q_separate_moved = unshared.critics(unshared.joint(moved.obs), unshared.joint(moved.actions))
+    assert not torch.allclose(q_separate_moved, q_separate.roll(-1, dims=1))  # separate networks do not
+
+
+def test_a_shared_update_steps_the_one_network_by_the_robots_mean_gradient():
+    learner = MADDPG(3, 4, 2, dataclasses.replace(SHARED, grad_clip_norm=0.0, policy_delay=1, target_noise_std=0.0))
+    batch = learner._stack(_batch(n_agents=3, obs_dim=4))
+    params = list(learner.actors.parameters())
+    per_robot = [torch.autograd.grad(learner.actor_losses(batch)[i], params) for i in range(3)]
+    assert all(g.abs().sum() > 0 for grads in per_robot for g in grads)  # every robot's samples train it
+    learner._step(learner.actor_optim, learner.actors, learner.actor_losses(batch))
+    for p, *gs in zip(params, *per_robot):
+        torch.testing.assert_close(p.grad, sum(gs) / 3)
+    losses = learner.update(batch)
+    assert np.isfinite(losses["critic_loss"]) and np.isfinite(losses["actor_loss"])
+
+
+# --- the critics' input: the local observations side by side, or the cell's state once (critic_input) ---
+
+
+def test_the_state_critic_sees_each_robots_own_block_and_the_arcs_flags_once():
+    from weldcell.observations import observation_layout
+
+    n, m, k = 3, 2, 1
+    layout = observation_layout(n, m, k)
+    obs = torch.randn(1, 4, n, layout["obstacles"].stop)  # (M, S, N, d): noise where the state does not look
+    for i in range(n):
+        arcs = obs[0, :, i, layout["arcs"]].reshape(4, m, 7)
+        arcs[..., 4] = torch.tensor([1.0, 0.0])  # arc 0 welded, arc 1 not: every robot sees the same flags
+        arcs[..., 6] = torch.tensor([0.0, 1.0 if i == 2 else 0.0])  # robot 2 welds arc 1 now
+        obs[0, :, i, layout["arcs"]] = arcs.flatten(1)
+    learner = MADDPG(n, obs.shape[-1], 2, dataclasses.replace(SMALL, critic_input="state"), n_arcs=m)
+    state = learner.critic_obs(obs)
+    assert state.shape == (1, 4, 6 * n + m + n * m) == (1, 4, learner.critics.joint_obs_dim)
+    torch.testing.assert_close(state[..., : 6 * n], obs[..., :6].flatten(2))  # x, y, vx, vy, welding, progress per robot
+    assert state[0, 0, 6 * n :].tolist() == [1.0, 0.0] + [0.0, 0.0] + [0.0, 0.0] + [0.0, 1.0]  # welded; then robot i's arcs
+    losses = learner.update(Batch(obs[0], torch.zeros(4, n, 2), torch.zeros(4, n), obs[0], torch.zeros(4), torch.zeros(4)))
+    assert np.isfinite(losses["critic_loss"])
+    assert learner.critics.net[0].weight.shape[1] == 6 * n + m + n * m + n * 2  # the first layer is that much narrower
+
+
+def test_the_state_critic_needs_the_arcs_and_no_shared_weights():
+    with pytest.raises(ValueError, match="n_arcs"):
+        MADDPG(2, 3 + 6 + 7, 2, dataclasses.replace(SMALL, critic_input="state"))
+    with pytest.raises(OptionError, match="--critic-input"):
+        dataclasses.replace(SMALL, critic_input="state", share_weights=True)
+    with pytest.raises(OptionError, match="--critic-input global is out of range: give one of observations, state"):
+        dataclasses.replace(SMALL, critic_input="global")

@@ -30,14 +30,14 @@ MULTIPLIER = {"contact multiplier": 2.5}
 """λ of the cases that set one (k3 r_c of the stored costs then weighs 2.5 times in the TD target)."""
 
 
-def _batch(seed: int) -> Batch:
+def _batch(seed: int, obs_dim: int = OBS) -> Batch:
     g = torch.Generator().manual_seed(seed)
     f64 = dict(generator=g, dtype=torch.float64)
     return Batch(
-        obs=torch.randn(S, N, OBS, **f64),
+        obs=torch.randn(S, N, obs_dim, **f64),
         actions=torch.rand(S, N, ACT, **f64) * 2 - 1,
         rewards=torch.randn(S, N, **f64),
-        next_obs=torch.randn(S, N, OBS, **f64),
+        next_obs=torch.randn(S, N, obs_dim, **f64),
         terminated=(torch.rand(S, **f64) < 0.3).double(),
         truncated=torch.zeros(S, dtype=torch.float64),
         acting=(torch.rand(S, N, **f64) < 0.7).double(),
@@ -48,13 +48,13 @@ def _batch(seed: int) -> Batch:
     )
 
 
-def _learner(config) -> MADDPG:
+def _learner(config, obs_dim: int = OBS, n_arcs: int | None = None) -> MADDPG:
     small = dataclasses.replace(config, actor_hidden=(6, 4), critic_hidden=(8, 5, 3), batch_size=S, buffer_size=S)
     default = torch.get_default_dtype()
     torch.set_default_dtype(torch.float64)
     try:
         torch.manual_seed(0)
-        learner = MADDPG(N, OBS, ACT, small)
+        learner = MADDPG(N, obs_dim, ACT, small, n_arcs=n_arcs)
         # Targets different from the online networks, so the test sees which one each term reads.
         with torch.no_grad():
             for p in list(learner.target_actors.parameters()) + list(learner.target_critics.parameters()):
@@ -158,3 +158,63 @@ def test_matd3_target_smoothing_by_hand():
     assert set(a[:, 1].flatten().round(decimals=6).tolist()) <= {0.5, 1.0}  # 1 - 0.5, or 1 + 0.5 clipped to 1
     assert torch.all(a[0, 2] == 0) and set(a[1:, 2].flatten().tolist()) <= {-0.5, 0.5}
     assert len(set(a[:, 0].flatten().tolist())) == 2  # the noise is drawn, not constant
+
+
+ARCS = 2
+OBS_CELL = 6 + 7 * ARCS + 6 * (N - 1)
+"""An observation row of a cell with N robots, 2 arcs and no obstacle (weldcell.observations), for the state critic."""
+
+INPUT_CASES = {
+    "state critic": dataclasses.replace(MATD3, target_noise_std=0.0, critic_input="state"),
+    "shared weights": dataclasses.replace(MATD3, target_noise_std=0.0, share_weights=True, actor_action_l2=0.1),
+    "shared weights, a minibatch per robot": dataclasses.replace(PAPER, share_weights=True),
+}
+
+
+@pytest.mark.parametrize("name", list(INPUT_CASES))
+def test_the_critic_inputs_and_shared_weights_equal_the_per_robot_loop(name):
+    config = INPUT_CASES[name]
+    learner = _learner(config, obs_dim=OBS_CELL, n_arcs=ARCS)
+    reference = ReferenceLearner(learner)
+    batches = [_batch(seed, OBS_CELL) for seed in range(N)] if config.sample_per_agent else [_batch(0, OBS_CELL)] * N
+    for b in batches:  # 0/1 flags where the state reads the arcs' status (the rest stays noise)
+        for j in range(ARCS):
+            for col in (6 + 7 * j + 4, 6 + 7 * j + 6):
+                b.obs[..., col] = (b.obs[..., col] > 0).double()
+    stacked = learner._stack(batches if config.sample_per_agent else batches[0])
+    critic_losses, actor_losses = learner.critic_losses(stacked), learner.actor_losses(stacked)
+    # What the learner steps on: the robots' mean for a shared network, each robot's own loss otherwise.
+    total = (lambda losses: losses.mean()) if config.share_weights else (lambda losses: losses.sum())
+    critic_params, actor_params = list(learner.critics.parameters()), list(learner.actors.parameters())
+    critic_grads = torch.autograd.grad(total(critic_losses), critic_params)
+    actor_grads = torch.autograd.grad(total(actor_losses), actor_params)
+
+    expected_critic = [reference.critic_loss(i, batches[i]) for i in range(N)]
+    expected_actor = [reference.actor_loss(i, batches[i]) for i in range(N)]
+    for i in range(N):
+        torch.testing.assert_close(critic_losses[i], expected_critic[i], rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(actor_losses[i], expected_actor[i], rtol=1e-12, atol=1e-12)
+    heads = config.critic_heads
+    if config.share_weights:  # one network: the mean over the robots of each robot's gradient on its copy
+        ref_critic = [reference.gradients(expected_critic[i], reference.critics[i]) for i in range(N)]
+        ref_actor = [reference.gradients(expected_actor[i], [reference.actors[i]]) for i in range(N)]
+        per_head = len(ref_critic[0]) // heads
+        for h in range(heads):
+            for layer, (gw, gb) in enumerate(zip(critic_grads[0::2], critic_grads[1::2])):
+                k = h * per_head + 2 * layer
+                torch.testing.assert_close(_row(gw, h), sum(g[k] for g in ref_critic) / N, rtol=1e-10, atol=1e-12)
+                torch.testing.assert_close(gb[h, 0], sum(g[k + 1] for g in ref_critic) / N, rtol=1e-10, atol=1e-12)
+        for layer, (gw, gb) in enumerate(zip(actor_grads[0::2], actor_grads[1::2])):
+            torch.testing.assert_close(_row(gw, 0), sum(g[2 * layer] for g in ref_actor) / N, rtol=1e-10, atol=1e-12)
+            torch.testing.assert_close(gb[0, 0], sum(g[2 * layer + 1] for g in ref_actor) / N, rtol=1e-10, atol=1e-12)
+        return
+    for i in range(N):
+        ref_grads = reference.gradients(expected_critic[i], reference.critics[i])
+        per_head = len(ref_grads) // heads
+        for h in range(heads):
+            for layer, (gw, gb) in enumerate(zip(critic_grads[0::2], critic_grads[1::2])):
+                torch.testing.assert_close(_row(gw, h * N + i), ref_grads[h * per_head + 2 * layer], rtol=1e-10, atol=1e-12)
+                torch.testing.assert_close(gb[h * N + i, 0], ref_grads[h * per_head + 2 * layer + 1], rtol=1e-10, atol=1e-12)
+        ref_grads = reference.gradients(expected_actor[i], [reference.actors[i]])
+        for layer, (gw, gb) in enumerate(zip(actor_grads[0::2], actor_grads[1::2])):
+            torch.testing.assert_close(_row(gw, i), ref_grads[2 * layer], rtol=1e-10, atol=1e-12)
