@@ -231,8 +231,7 @@ class TrainConfig:
             "warmup_episodes": (self.warmup_episodes >= 0, "a whole number >= 0"),
             "demo_episodes": (self.demo_episodes >= 0, "a whole number >= 0 (0: no demonstrations)"),
             "demo_policy": (self.demo_policy in DEMO_POLICIES, f"one of {', '.join(DEMO_POLICIES)}"),
-            "critic_input": (self.critic_input in CRITIC_INPUTS and not (self.critic_input == "state" and self.share_weights),
-                             f"one of {', '.join(CRITIC_INPUTS)} (state not with --share-weights)"),
+            "critic_input": (self.critic_input in CRITIC_INPUTS, f"one of {', '.join(CRITIC_INPUTS)}"),
             "demo_bc_weight": (self.demo_bc_weight >= 0.0 and (self.demo_bc_weight == 0.0 or self.demo_episodes > 0),
                                "a number >= 0, and > 0 only with --demo-episodes > 0 (it clones the demonstrations)"),
             "noise_std_start": (self.noise_std_start >= 0.0, "a number >= 0"),
@@ -264,6 +263,9 @@ class TrainConfig:
         for name, (ok, allowed) in checks.items():
             if not ok:
                 raise OptionError(f"train option {_flag(name)} {_plain(getattr(self, name))} is out of range: give {allowed}")
+        if self.critic_input == "state" and self.share_weights:
+            raise OptionError("train options --critic-input state and --share-weights do not go together (a shared critic "
+                              "reads its input robot i first, and the state is not laid out per robot); drop one of them")
 
     @property
     def critic_heads(self) -> int:

@@ -503,7 +503,7 @@ def test_the_state_critic_sees_each_robots_own_block_and_the_arcs_flags_once():
 def test_the_state_critic_needs_the_arcs_and_no_shared_weights():
     with pytest.raises(ValueError, match="n_arcs"):
         MADDPG(2, 3 + 6 + 7, 2, dataclasses.replace(SMALL, critic_input="state"))
-    with pytest.raises(OptionError, match="--critic-input"):
+    with pytest.raises(OptionError, match="--critic-input state and --share-weights do not go together"):
         dataclasses.replace(SMALL, critic_input="state", share_weights=True)
     with pytest.raises(OptionError, match="--critic-input global is out of range: give one of observations, state"):
         dataclasses.replace(SMALL, critic_input="global")
