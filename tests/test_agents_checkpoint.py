@@ -107,3 +107,25 @@ def test_interrupted_write_keeps_the_previous_file(tmp_path):
         atomic_write(path, crash)
     assert path.read_bytes() == b"previous good checkpoint"
     assert [p.name for p in tmp_path.iterdir()] == ["latest.pt"]  # no temp file left behind
+
+
+@pytest.mark.parametrize("options", [{"share_weights": True}, {"critic_input": "state"}], ids=["shared weights", "state critic"])
+def test_a_checkpoint_of_either_learner_option_acts_as_its_learner(tmp_path, options):
+    # The policy file builds the actors from the stored config: one shared actor, or per-robot actors
+    # beside a narrower critic (which the policy does not need).
+    torch.manual_seed(0)
+    config = dataclasses.replace(SMALL, **options)
+    learner = MADDPG(2, 5 if not options.get("critic_input") else 6 + 7 * 1 + 6, 2, config, n_arcs=1)
+    obs_dim = learner.obs_dim
+    payload = {**_payload(learner), "config": config.to_dict(), "obs_dim": obs_dim}
+    path = save_checkpoint(tmp_path / "c.pt", payload)
+    policy = load_policy(path, device="cpu")
+    policy.reset(_StubEnv(obs_dim))
+    obs = np.random.default_rng(1).normal(size=(2, obs_dim)).astype(np.float32)
+    actions = policy.act({a: obs[i] for i, a in enumerate(AGENTS)})
+    expected = learner.act(obs)
+    for i, a in enumerate(AGENTS):
+        np.testing.assert_array_equal(actions[a], expected[i])
+    restored = MADDPG(2, obs_dim, 2, config, n_arcs=1)
+    restored.load_state_dict(load_checkpoint(path)["learner"])  # --resume rebuilds the same shapes
+    assert all(torch.equal(p, q) for p, q in zip(restored.critics.parameters(), learner.critics.parameters()))
