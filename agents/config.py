@@ -42,8 +42,9 @@ def _plain(value: Any) -> str:
 
 
 ALGOS = ("maddpg", "matd3")
-CRITIC_INPUTS = ("observations", "state")
 """Learning algorithms of ``--algo``; MATD3 is MADDPG with TD3's twin critics (and, in its preset, delay and smoothing)."""
+CRITIC_INPUTS = ("observations", "state")
+"""What the centralised critics see beside the actions (``--critic-input``): the N observations side by side (the paper), or the cell's state once."""
 DEMO_POLICIES = ("planner", "greedy")
 """Scripted policies that can demonstrate (TrainConfig.demo_policy); random shows nothing an untrained actor does not."""
 
