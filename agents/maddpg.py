@@ -26,7 +26,7 @@ from agents.buffer import Batch
 from agents.config import TrainConfig
 from agents.networks import Actors, Critics
 from weldcell.errors import OptionError
-from weldcell.observations import ARC_SIZE, SELF_SIZE
+from weldcell.observations import ARC_SIZE, ARC_WELDED, ARC_WELDED_BY_ME, SELF_SIZE
 
 
 def resolve_device(device: str) -> torch.device:
@@ -169,8 +169,9 @@ class MADDPG:
         shared = config.share_weights
         self.actors = Actors(n, obs_dim, act_dim, config.actor_hidden, shared=shared).to(self.device)
         heads = config.critic_heads
+        critic_width = critic_obs_dim(config, n, obs_dim, n_arcs)  # raises for the state critic without n_arcs
         self._state_index = self._state_columns(n_arcs) if config.critic_input == "state" else None
-        self.critics = Critics(n, critic_obs_dim(config, n, obs_dim, n_arcs), n * act_dim, config.critic_hidden, heads, shared=shared).to(self.device)
+        self.critics = Critics(n, critic_width, n * act_dim, config.critic_hidden, heads, shared=shared).to(self.device)
         self.target_actors = copy.deepcopy(self.actors).requires_grad_(False)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         # The policy that is evaluated, checkpointed as best.pt and shipped: the online actors, or a
@@ -191,11 +192,10 @@ class MADDPG:
         self.contact_multiplier = 1.0
         """λ: the TD targets see r + (λ - 1) k3 r_c, the collision part rescaled (the trainer's contact constraint; 1: eq. 2 as stored)."""
 
-    def _state_columns(self, n_arcs: int | None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _state_columns(self, n_arcs: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Where the state's numbers sit in an observation row (weldcell.observations): arc j's welded flag and its welded-by-me-now flag."""
-        critic_obs_dim(self.config, self.n_agents, self.obs_dim, n_arcs)  # raises without n_arcs
         first = SELF_SIZE + ARC_SIZE * torch.arange(n_arcs, device=self.device)
-        return first + 4, first + 6
+        return first + ARC_WELDED, first + ARC_WELDED_BY_ME
 
     @property
     def policy_actors(self) -> Actors:

@@ -65,7 +65,7 @@ class Actors(nn.Module):
 
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 128), shared: bool = False) -> None:
         super().__init__()
-        self.n_agents, self.shared = n_agents, shared
+        self.shared = shared
         self.net = agent_mlp(1 if shared else n_agents, obs_dim, hidden, act_dim)
 
     def pre_activation(self, obs: torch.Tensor) -> torch.Tensor:

@@ -29,6 +29,8 @@ from weldcell.rewards import other_robots
 from weldcell.welding import FREE, IN_PROGRESS, WELDED, WeldState
 
 SELF_SIZE, ARC_SIZE, NEIGHBOUR_SIZE, OBSTACLE_SIZE = 6, 7, 6, 4
+ARC_WELDED, ARC_WELDED_BY_OTHER, ARC_WELDED_BY_ME = 4, 5, 6
+"""Columns of an arc's status flags within its ARC_SIZE block (after start - p and end - p)."""
 
 
 def observation_size(n_robots: int, n_arcs: int, n_obstacles: int) -> int:
@@ -153,11 +155,11 @@ class LocalObserver:
         arcs[..., 0:4] = prox.rel_fixed[:, :, : 2 * m].reshape(B, n, m, 4)
         if state_changed:
             me[..., 4] = welding
-            arcs[..., 4] = (state.arc_status == WELDED)[:, None, :]
+            arcs[..., ARC_WELDED] = (state.arc_status == WELDED)[:, None, :]
             in_progress = (state.arc_status == IN_PROGRESS)[:, None, :]
             mine = in_progress & (state.arc_robot[:, None, :] == self._robot_index)
-            arcs[..., 5] = in_progress ^ mine
-            arcs[..., 6] = mine
+            arcs[..., ARC_WELDED_BY_OTHER] = in_progress ^ mine
+            arcs[..., ARC_WELDED_BY_ME] = mine
 
         # Neighbours in fixed slots, masked beyond the sensing radius (visible flag 0, zeros).
         if n > 1:
