@@ -79,30 +79,7 @@ def test_batched_update_equals_the_per_robot_loop(name):
     batches = [_batch(seed) for seed in range(N)] if config.sample_per_agent else [_batch(0)] * N
     stacked = learner._stack(batches if config.sample_per_agent else batches[0])
 
-    critic_losses = learner.critic_losses(stacked)
-    actor_losses = learner.actor_losses(stacked)
-    critic_params, actor_params = list(learner.critics.parameters()), list(learner.actors.parameters())
-    critic_grads = torch.autograd.grad(critic_losses.sum(), critic_params)
-    actor_grads = torch.autograd.grad(actor_losses.sum(), actor_params)
-
-    heads = config.critic_heads
-    for i in range(N):
-        expected = reference.critic_loss(i, batches[i])
-        torch.testing.assert_close(critic_losses[i], expected, rtol=1e-12, atol=1e-12)
-        ref_grads = reference.gradients(expected, reference.critics[i])
-        # The reference lists head 0's layers, then head 1's; each layer's weight then bias.
-        per_head = len(ref_grads) // heads
-        for h in range(heads):
-            for layer, (gw, gb) in enumerate(zip(critic_grads[0::2], critic_grads[1::2])):
-                torch.testing.assert_close(_row(gw, h * N + i), ref_grads[h * per_head + 2 * layer], rtol=1e-10, atol=1e-12)
-                torch.testing.assert_close(gb[h * N + i, 0], ref_grads[h * per_head + 2 * layer + 1], rtol=1e-10, atol=1e-12)
-
-        expected = reference.actor_loss(i, batches[i])
-        torch.testing.assert_close(actor_losses[i], expected, rtol=1e-12, atol=1e-12)
-        ref_grads = reference.gradients(expected, [reference.actors[i]])
-        for layer, (gw, gb) in enumerate(zip(actor_grads[0::2], actor_grads[1::2])):
-            torch.testing.assert_close(_row(gw, i), ref_grads[2 * layer], rtol=1e-10, atol=1e-12)
-            torch.testing.assert_close(gb[i, 0], ref_grads[2 * layer + 1], rtol=1e-10, atol=1e-12)
+    _assert_equals_the_reference(config, learner, reference, batches, stacked)
 
 
 def test_a_welding_robots_samples_give_its_actor_no_gradient():
@@ -182,39 +159,44 @@ def test_the_critic_inputs_and_shared_weights_equal_the_per_robot_loop(name):
             for col in (6 + 7 * j + 4, 6 + 7 * j + 6):
                 b.obs[..., col] = (b.obs[..., col] > 0).double()
     stacked = learner._stack(batches if config.sample_per_agent else batches[0])
-    critic_losses, actor_losses = learner.critic_losses(stacked), learner.actor_losses(stacked)
-    # What the learner steps on: the robots' mean for a shared network, each robot's own loss otherwise.
-    total = (lambda losses: losses.mean()) if config.share_weights else (lambda losses: losses.sum())
-    critic_params, actor_params = list(learner.critics.parameters()), list(learner.actors.parameters())
-    critic_grads = torch.autograd.grad(total(critic_losses), critic_params)
-    actor_grads = torch.autograd.grad(total(actor_losses), actor_params)
+    _assert_equals_the_reference(config, learner, reference, batches, stacked)
 
+
+def _assert_equals_the_reference(config, learner, reference, batches, stacked) -> None:
+    """The batched losses and gradients against the per-robot loop's, robot by robot.
+
+    A shared network (share_weights) steps on the robots' mean loss, so its gradient is compared with the mean
+    over the robots of each robot's gradient on its own copy; separate networks, row by row.
+    """
+    critic_losses, actor_losses = learner.critic_losses(stacked), learner.actor_losses(stacked)
+    total = (lambda losses: losses.mean()) if config.share_weights else (lambda losses: losses.sum())
+    critic_grads = torch.autograd.grad(total(critic_losses), list(learner.critics.parameters()))
+    actor_grads = torch.autograd.grad(total(actor_losses), list(learner.actors.parameters()))
     expected_critic = [reference.critic_loss(i, batches[i]) for i in range(N)]
     expected_actor = [reference.actor_loss(i, batches[i]) for i in range(N)]
     for i in range(N):
         torch.testing.assert_close(critic_losses[i], expected_critic[i], rtol=1e-12, atol=1e-12)
         torch.testing.assert_close(actor_losses[i], expected_actor[i], rtol=1e-12, atol=1e-12)
-    heads = config.critic_heads
-    if config.share_weights:  # one network: the mean over the robots of each robot's gradient on its copy
-        ref_critic = [reference.gradients(expected_critic[i], reference.critics[i]) for i in range(N)]
-        ref_actor = [reference.gradients(expected_actor[i], [reference.actors[i]]) for i in range(N)]
-        per_head = len(ref_critic[0]) // heads
-        for h in range(heads):
-            for layer, (gw, gb) in enumerate(zip(critic_grads[0::2], critic_grads[1::2])):
-                k = h * per_head + 2 * layer
-                torch.testing.assert_close(_row(gw, h), sum(g[k] for g in ref_critic) / N, rtol=1e-10, atol=1e-12)
-                torch.testing.assert_close(gb[h, 0], sum(g[k + 1] for g in ref_critic) / N, rtol=1e-10, atol=1e-12)
+    ref_critic = [reference.gradients(expected_critic[i], reference.critics[i]) for i in range(N)]
+    ref_actor = [reference.gradients(expected_actor[i], [reference.actors[i]]) for i in range(N)]
+    heads, per_head = config.critic_heads, len(ref_critic[0]) // config.critic_heads
+    # (row of the stacked parameters, the reference gradients it must equal, averaged over them)
+    if config.share_weights:
+        critic_rows = [(h, [(i, h) for i in range(N)]) for h in range(heads)]
+        actor_rows = [(0, list(range(N)))]
+    else:
+        critic_rows = [(h * N + i, [(i, h)]) for h in range(heads) for i in range(N)]
+        actor_rows = [(i, [i]) for i in range(N)]
+    # The reference lists head 0's layers, then head 1's; each layer's weight then bias.
+    for row, sources in critic_rows:
+        for layer, (gw, gb) in enumerate(zip(critic_grads[0::2], critic_grads[1::2])):
+            w = sum(ref_critic[i][h * per_head + 2 * layer] for i, h in sources) / len(sources)
+            b = sum(ref_critic[i][h * per_head + 2 * layer + 1] for i, h in sources) / len(sources)
+            torch.testing.assert_close(_row(gw, row), w, rtol=1e-10, atol=1e-12)
+            torch.testing.assert_close(gb[row, 0], b, rtol=1e-10, atol=1e-12)
+    for row, sources in actor_rows:
         for layer, (gw, gb) in enumerate(zip(actor_grads[0::2], actor_grads[1::2])):
-            torch.testing.assert_close(_row(gw, 0), sum(g[2 * layer] for g in ref_actor) / N, rtol=1e-10, atol=1e-12)
-            torch.testing.assert_close(gb[0, 0], sum(g[2 * layer + 1] for g in ref_actor) / N, rtol=1e-10, atol=1e-12)
-        return
-    for i in range(N):
-        ref_grads = reference.gradients(expected_critic[i], reference.critics[i])
-        per_head = len(ref_grads) // heads
-        for h in range(heads):
-            for layer, (gw, gb) in enumerate(zip(critic_grads[0::2], critic_grads[1::2])):
-                torch.testing.assert_close(_row(gw, h * N + i), ref_grads[h * per_head + 2 * layer], rtol=1e-10, atol=1e-12)
-                torch.testing.assert_close(gb[h * N + i, 0], ref_grads[h * per_head + 2 * layer + 1], rtol=1e-10, atol=1e-12)
-        ref_grads = reference.gradients(expected_actor[i], [reference.actors[i]])
-        for layer, (gw, gb) in enumerate(zip(actor_grads[0::2], actor_grads[1::2])):
-            torch.testing.assert_close(_row(gw, i), ref_grads[2 * layer], rtol=1e-10, atol=1e-12)
+            w = sum(ref_actor[i][2 * layer] for i in sources) / len(sources)
+            b = sum(ref_actor[i][2 * layer + 1] for i in sources) / len(sources)
+            torch.testing.assert_close(_row(gw, row), w, rtol=1e-10, atol=1e-12)
+            torch.testing.assert_close(gb[row, 0], b, rtol=1e-10, atol=1e-12)
