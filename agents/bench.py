@@ -66,6 +66,9 @@ def update_floor_rows(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2
     for batch in batch_sizes:
         cfg = dataclasses.replace(config, batch_size=batch, buffer_size=max(config.buffer_size, batch))
         rate = update_throughput(cfg, n_agents, obs_dim, act_dim, seconds=seconds, n_arcs=n_arcs)
+        if cfg.arch != "mlp":  # the floor counts the MLPs' batched products; the entity networks have no such count yet
+            rows.append({"batch": batch, "updates_per_s": rate, "gflop": None, "matmul_gflops": None, "floor_ratio": None})
+            continue
         flops = update_flops(cfg, n_agents, obs_dim, act_dim, n_arcs)
         peak = matmul_rate(layer_shapes(cfg, n_agents, obs_dim, act_dim, n_arcs))
         rows.append({"batch": batch, "updates_per_s": rate, "gflop": flops / 1e9, "matmul_gflops": peak / 1e9,
@@ -88,7 +91,7 @@ def training_throughput(config: Any, scene: str, episodes: int = 20) -> tuple[fl
 
 def learner_bench(
     preset: str | None = None, scene: str = "paper", seconds: float = 10.0, episodes: int = 20, out: Callable[[str], None] = print,
-    torch_threads: tuple[int, ...] = (1, 2),
+    torch_threads: tuple[int, ...] = (1, 2), arch: str | None = None,
 ) -> None:
     """Print updates/s and the time over the arithmetic floor at batch 128, 256 and 1024 for each torch
     thread count, then a short training run's env steps/s and updates/s.
@@ -104,16 +107,21 @@ def learner_bench(
 
     preset = preset or DEFAULT_PRESET
     config = get_preset(preset)
+    if arch is not None:
+        config = dataclasses.replace(config, arch=arch)
     env = weldcell.parallel_env(scene)
     n, obs_dim = len(env.possible_agents), int(env.observation_space(env.possible_agents[0]).shape[0])
     n_arcs = len(env.scene.arcs)
     env.close()
     out(f"machine: {machine_line()}; torch {torch.__version__}, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}")
-    out(f"scene {scene}: {n} robots, obs_dim {obs_dim}; preset {preset} ({config.algo})")
+    out(f"scene {scene}: {n} robots, obs_dim {obs_dim}; preset {preset} ({config.algo}, {config.arch} networks)")
     out("threads  batch  updates/s  GFLOP/update  bmm GFLOP/s  time / arithmetic floor")
     for threads in torch_threads:
         torch.set_num_threads(threads)
         for row in update_floor_rows(config, n, obs_dim, seconds=seconds, n_arcs=n_arcs):
+            if row["floor_ratio"] is None:
+                out(f"{threads:7d}  {row['batch']:5d}  {row['updates_per_s']:9.1f}  {'-':>12}  {'-':>11}  - (counted for the mlp networks only)")
+                continue
             out(f"{threads:7d}  {row['batch']:5d}  {row['updates_per_s']:9.1f}  {row['gflop']:12.2f}  {row['matmul_gflops']:11.0f}  {row['floor_ratio']:.2f}x")
     torch.set_num_threads(resolve_threads(config.torch_threads))
     if episodes > 0:

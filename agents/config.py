@@ -45,6 +45,8 @@ ALGOS = ("maddpg", "matd3")
 """Learning algorithms of ``--algo``; MATD3 is MADDPG with TD3's twin critics (and, in its preset, delay and smoothing)."""
 CRITIC_INPUTS = ("observations", "state")
 """What the centralised critics see beside the actions (``--critic-input``): the N observations side by side (the paper), or the cell's state once."""
+ARCHS = ("mlp", "entity")
+"""Network architectures of ``--arch``: mlp, the paper's flat MLPs; entity, token encoders and an attention readout (agents.entity)."""
 DEMO_POLICIES = ("planner", "greedy")
 """Scripted policies that can demonstrate (TrainConfig.demo_policy); random shows nothing an untrained actor does not."""
 
@@ -88,6 +90,12 @@ class TrainConfig:
     """What each centralised critic sees beside the actions: observations (the N local observations side by side, the paper's x) or state (the cell's state once: every robot's own 6 numbers, each arc's welded flag and which robot welds it, 6N + m + Nm numbers; on one layout the same information, as the arcs and obstacles do not move)."""
     share_weights: bool = False
     """One actor and one critic (per twin head) for all robots, trained on every robot's samples; critic i's input lists robot i first (agents.networks). False: a network per robot (the paper)."""
+    arch: str = "mlp"
+    """mlp: the paper's MLPs on the flat observation; entity: each arc, robot and obstacle a token, one encoder per kind and an attention readout from the robot, then MLPs of actor_hidden / critic_hidden (agents.entity); its weights are shared by every robot and do not depend on the cell's size."""
+    entity_width: int = 64
+    """Width of a token's encoding with arch entity."""
+    entity_heads: int = 4
+    """Attention heads of the readout with arch entity (entity_width must be a multiple)."""
 
     # --- algorithm ---
     algo: str = "maddpg"
@@ -233,6 +241,10 @@ class TrainConfig:
             "demo_episodes": (self.demo_episodes >= 0, "a whole number >= 0 (0: no demonstrations)"),
             "demo_policy": (self.demo_policy in DEMO_POLICIES, f"one of {', '.join(DEMO_POLICIES)}"),
             "critic_input": (self.critic_input in CRITIC_INPUTS, f"one of {', '.join(CRITIC_INPUTS)}"),
+            "arch": (self.arch in ARCHS, f"one of {', '.join(ARCHS)}"),
+            "entity_width": (self.entity_width >= 1, "a whole number >= 1"),
+            "entity_heads": (self.entity_heads >= 1 and self.entity_width % max(self.entity_heads, 1) == 0,
+                             f"a whole number >= 1 that divides entity_width ({self.entity_width})"),
             "demo_bc_weight": (self.demo_bc_weight >= 0.0 and (self.demo_bc_weight == 0.0 or self.demo_episodes > 0),
                                "a number >= 0, and > 0 only with --demo-episodes > 0 (it clones the demonstrations)"),
             "noise_std_start": (self.noise_std_start >= 0.0, "a number >= 0"),
@@ -267,6 +279,14 @@ class TrainConfig:
         if self.critic_input == "state" and self.share_weights:
             raise OptionError("train options --critic-input state and --share-weights do not go together (a shared critic "
                               "reads its input robot i first, and the state is not laid out per robot); drop one of them")
+        if self.critic_input == "state" and self.arch == "entity":
+            raise OptionError("train options --critic-input state and --arch entity do not go together (an entity critic "
+                              "builds its own view from every robot's observation); drop --critic-input")
+
+    @property
+    def shared_networks(self) -> bool:
+        """One actor and one critic per head for every robot: share_weights, or the entity networks (always shared)."""
+        return self.share_weights or self.arch == "entity"
 
     @property
     def critic_heads(self) -> int:

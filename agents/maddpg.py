@@ -24,6 +24,7 @@ from torch import nn
 
 from agents.buffer import Batch
 from agents.config import TrainConfig
+from agents.entity import EntityActors, EntityCritics, Layout
 from agents.networks import Actors, Critics
 from weldcell.errors import OptionError
 from weldcell.observations import ARC_SIZE, ARC_WELDED, ARC_WELDED_BY_ME, SELF_SIZE
@@ -127,6 +128,15 @@ def critic_obs_dim(config: TrainConfig, n_agents: int, obs_dim: int, n_arcs: int
     return n_agents * SELF_SIZE + n_arcs * (n_agents + 1)
 
 
+def build_actors(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int, n_arcs: int | None = None) -> Actors | EntityActors:
+    """The actors of ``config.arch`` (the learner's and a loaded policy's); the entity ones need the scene's arcs."""
+    if config.arch == "entity":
+        if n_arcs is None:
+            raise ValueError("arch entity needs the scene's number of arcs (MADDPG(..., n_arcs=m))")
+        return EntityActors(Layout.of(n_agents, obs_dim, n_arcs), act_dim, config.actor_hidden, config.entity_width, config.entity_heads)
+    return Actors(n_agents, obs_dim, act_dim, config.actor_hidden, shared=config.share_weights)
+
+
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """θ' ← τθ + (1-τ)θ' for every parameter (Algorithm 1, line 17)."""
     with torch.no_grad():  # t + τ(s - t), one call over all tensors (as torch.optim's foreach paths do)
@@ -166,12 +176,16 @@ class MADDPG:
         keep_freed_memory()
         self.device = torch.device(device)
         n = n_agents
-        shared = config.share_weights
-        self.actors = Actors(n, obs_dim, act_dim, config.actor_hidden, shared=shared).to(self.device)
+        self.shared = config.shared_networks
+        self.actors = build_actors(config, n, obs_dim, act_dim, n_arcs).to(self.device)
         heads = config.critic_heads
         critic_width = critic_obs_dim(config, n, obs_dim, n_arcs)  # raises for the state critic without n_arcs
         self._state_index = self._state_columns(n_arcs) if config.critic_input == "state" else None
-        self.critics = Critics(n, critic_width, n * act_dim, config.critic_hidden, heads, shared=shared).to(self.device)
+        if config.arch == "entity":
+            self.critics = EntityCritics(Layout.of(n, obs_dim, n_arcs), act_dim, config.critic_hidden, heads,  # type: ignore[arg-type]
+                                         config.entity_width, config.entity_heads).to(self.device)
+        else:
+            self.critics = Critics(n, critic_width, n * act_dim, config.critic_hidden, heads, shared=self.shared).to(self.device)
         self.target_actors = copy.deepcopy(self.actors).requires_grad_(False)
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         # The policy that is evaluated, checkpointed as best.pt and shipped: the online actors, or a
@@ -183,8 +197,10 @@ class MADDPG:
         self._index = torch.arange(n, device=self.device)
         # own_slot[i, :, k] is True when k == i: in critic i's input, robot i's action slot.
         self._own_slot = torch.eye(n, dtype=torch.bool, device=self.device).view(n, 1, n, 1)
-        # _robot_first[i] = i, i+1, .., i-1 (mod N): the robots in shared critic i's input, robot i first.
-        self._robot_first = (self._index.view(n, 1) + self._index.view(1, n)) % n
+        # _robot_order[i] = i, i+1, .., i-1 (mod N): the robots in shared critic i's input, robot i first. The
+        # entity critics take the robots in index order and tell robot i by its token instead.
+        self._robot_order = (self._index.view(n, 1) + self._index.view(1, n)) % n
+        self._robot_first = self.shared and config.arch == "mlp"
         self.updates = 0
         """Number of completed calls of :meth:`update`."""
         self.lr_factor = 1.0
@@ -198,7 +214,7 @@ class MADDPG:
         return first + ARC_WELDED, first + ARC_WELDED_BY_ME
 
     @property
-    def policy_actors(self) -> Actors:
+    def policy_actors(self) -> Actors | EntityActors:
         """The actors a policy acts with: the Polyak average when ``policy_average_tau`` > 0, else the online ones."""
         return self.actors if self.average_actors is None else self.average_actors
 
@@ -326,12 +342,12 @@ class MADDPG:
 
     def joint(self, t: torch.Tensor) -> torch.Tensor:
         """The critics' input from per-robot rows: (M, S, N, d) -> (M, S, N*d), the robots in index order;
-        with shared critics (M', S, N*d), M' = N, row i listing robot i first (i, i+1, .., i-1), so the one
+        with shared MLP critics (M', S, N*d), M' = N, row i listing robot i first (i, i+1, .., i-1), so the one
         network tells robot i's value apart by position alone."""
-        if not self.config.share_weights:
+        if not self._robot_first:
             return t.flatten(2)
         rows = self._index.view(-1, 1)
-        rolled = t.expand(self.n_agents, *t.shape[1:])[rows, :, self._robot_first]  # (N, N, S, d): [i, k] is robot i+k
+        rolled = t.expand(self.n_agents, *t.shape[1:])[rows, :, self._robot_order]  # (N, N, S, d): [i, k] is robot i+k
         return rolled.transpose(1, 2).flatten(2)
 
     def _own(self, t: torch.Tensor) -> torch.Tensor:
@@ -357,9 +373,13 @@ class MADDPG:
         params = list(net.parameters())
         # A shared network (share_weights) takes the robots' mean: the gradient of one robot's size, which the
         # clip below is set for; separate networks each get their own loss's gradient from the sum.
-        (losses.mean() if self.config.share_weights else losses.sum()).backward(inputs=params)
+        (losses.mean() if self.shared else losses.sum()).backward(inputs=params)
         if self.config.grad_clip_norm > 0.0:
-            clip_grad_norm_per_agent_(params, self.config.grad_clip_norm)
+            if isinstance(net, (EntityActors, EntityCritics)):  # separate modules, not rows of stacked weights
+                for network in net.networks():
+                    nn.utils.clip_grad_norm_(network.parameters(), self.config.grad_clip_norm, foreach=True)
+            else:
+                clip_grad_norm_per_agent_(params, self.config.grad_clip_norm)
         optim.step()
 
     # --- persistence ---

@@ -20,7 +20,8 @@ import torch
 
 from agents.checkpoint import load_checkpoint
 from agents.config import TrainConfig
-from agents.maddpg import resolve_device
+from agents.entity import EntityActors
+from agents.maddpg import build_actors, resolve_device
 from agents.networks import Actors
 from weldcell.errors import CheckpointError
 
@@ -30,7 +31,7 @@ class MADDPGPolicy:
 
     name = "maddpg"
 
-    def __init__(self, actors: Actors, agent_names: Sequence[str], obs_dim: int, device: torch.device | str = "cpu", source: str = "") -> None:
+    def __init__(self, actors: Actors | EntityActors, agent_names: Sequence[str], obs_dim: int, device: torch.device | str = "cpu", source: str = "") -> None:
         self.actors = actors
         self.agent_names = list(agent_names)
         self.obs_dim = int(obs_dim)
@@ -79,7 +80,13 @@ def policy_from_payload(payload: dict[str, Any], device: torch.device | str = "c
     """Build the deterministic policy from a loaded checkpoint payload."""
     config = TrainConfig.from_dict(payload["config"])
     obs_dim, act_dim = int(payload["obs_dim"]), int(payload["act_dim"])
-    actors = Actors(len(payload["agents"]), obs_dim, act_dim, config.actor_hidden, shared=config.share_weights)
+    n_arcs = payload.get("n_arcs")  # written since the entity networks, which need it to read a row
+    if config.arch == "entity" and n_arcs is None:
+        raise CheckpointError(f"{source}: an entity policy's checkpoint without the scene's number of arcs (n_arcs); the file is inconsistent")
+    try:
+        actors = build_actors(config, len(payload["agents"]), obs_dim, act_dim, n_arcs)
+    except ValueError as exc:
+        raise CheckpointError(f"{source}: {exc}; the file is inconsistent") from None
     try:
         learner = payload["learner"]
         # The Polyak-averaged actors are the policy when the run kept them (policy_average_tau).

@@ -639,6 +639,7 @@ class Trainer:
             "agents": self.agents,
             "obs_dim": self.obs_dim,
             "act_dim": self.act_dim,
+            "n_arcs": self.learner.n_arcs,
             "learner": self.learner.state_dict(),
             "progress": {
                 "episode": self.episode,

@@ -109,15 +109,17 @@ def test_interrupted_write_keeps_the_previous_file(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["latest.pt"]  # no temp file left behind
 
 
-@pytest.mark.parametrize("options", [{"share_weights": True}, {"critic_input": "state"}], ids=["shared weights", "state critic"])
-def test_a_checkpoint_of_either_learner_option_acts_as_its_learner(tmp_path, options):
-    # The policy file builds the actors from the stored config: one shared actor, or per-robot actors
-    # beside a narrower critic (which the policy does not need).
+@pytest.mark.parametrize("options", [{"share_weights": True}, {"critic_input": "state"}, {"arch": "entity", "entity_width": 8}],
+                         ids=["shared weights", "state critic", "entity networks"])
+def test_a_checkpoint_of_each_learner_option_acts_as_its_learner(tmp_path, options):
+    # The policy file builds the actors from the stored config: one shared actor, per-robot actors
+    # beside a narrower critic (which the policy does not need), or the entity actor, which reads a row
+    # with the scene's number of arcs stored beside it.
     torch.manual_seed(0)
     config = dataclasses.replace(SMALL, **options)
-    learner = MADDPG(2, 5 if not options.get("critic_input") else 6 + 7 * 1 + 6, 2, config, n_arcs=1)
+    learner = MADDPG(2, 5 if options == {"share_weights": True} else 6 + 7 * 1 + 6, 2, config, n_arcs=1)
     obs_dim = learner.obs_dim
-    payload = {**_payload(learner), "config": config.to_dict(), "obs_dim": obs_dim}
+    payload = {**_payload(learner), "config": config.to_dict(), "obs_dim": obs_dim, "n_arcs": 1}
     path = save_checkpoint(tmp_path / "c.pt", payload)
     policy = load_policy(path, device="cpu")
     policy.reset(_StubEnv(obs_dim))
@@ -129,3 +131,11 @@ def test_a_checkpoint_of_either_learner_option_acts_as_its_learner(tmp_path, opt
     restored = MADDPG(2, obs_dim, 2, config, n_arcs=1)
     restored.load_state_dict(load_checkpoint(path)["learner"])  # --resume rebuilds the same shapes
     assert all(torch.equal(p, q) for p, q in zip(restored.critics.parameters(), learner.critics.parameters()))
+
+
+def test_an_entity_checkpoint_without_its_arcs_is_refused_by_name(tmp_path):
+    config = dataclasses.replace(SMALL, arch="entity", entity_width=8)
+    learner = MADDPG(2, 6 + 7 + 6, 2, config, n_arcs=1)
+    path = save_checkpoint(tmp_path / "c.pt", {**_payload(learner), "config": config.to_dict(), "obs_dim": 6 + 7 + 6})
+    with pytest.raises(CheckpointError, match=r"c\.pt: an entity policy's checkpoint without the scene's number of arcs"):
+        load_policy(path, device="cpu")

@@ -121,6 +121,19 @@ def test_resume_continues_the_episode_count_and_refuses_new_options(tmp_path, sc
     assert code == 2 and "--resume" in err
 
 
+def test_entity_networks_train_resume_and_evaluate_from_the_command_line(tmp_path, scene, capsys):
+    run = tmp_path / "run"
+    code, out, err = cli(capsys, "train", "--scene", str(scene), "--episodes", "2", "--out", str(run), "--arch", "entity", "--entity-width", "16", *TINY)
+    assert code == 0, err
+    assert json.loads((run / "config.json").read_text())["train"]["arch"] == "entity"
+    code, out, err = cli(capsys, "train", "--out", str(run), "--resume", "--episodes", "3", "--no-progress")
+    assert code == 0 and "replay buffer restored" in out, err
+    result_json = tmp_path / "eval.json"
+    code, out, err = cli(capsys, "evaluate", "--checkpoint", str(run), "--episodes", "2", "--out", str(result_json), "--no-progress", "--no-ratios")
+    assert code == 0, err
+    assert json.loads(result_json.read_text())["metrics"]["episodes"] == 2
+
+
 def test_the_preset_shapes_only_the_training_task_and_an_explicit_flag_wins(tmp_path, scene, capsys):
     from agents.config import DEFAULT_PRESET, TRAIN_TASK_OVERRIDES
 

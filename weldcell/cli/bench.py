@@ -130,9 +130,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="MADDPG updates/s at batch 128, 256 and 1024 on random data, each against its arithmetic floor "
         "(its matmul FLOPs over the best bmm rate on its layer shapes, measured in the same run), then a short training run's env steps/s.",
     )
-    from agents.config import DEFAULT_PRESET  # the CLI may import agents/; the config module is torch-free
+    from agents.config import ARCHS, DEFAULT_PRESET  # the CLI may import agents/; the config module is torch-free
 
     learner.add_argument("--preset", default=DEFAULT_PRESET, help="learner preset (default: %(default)s, the training default)")
+    learner.add_argument("--arch", choices=ARCHS, default=None, help="networks to time (default: the preset's)")
     _scene(learner)
     learner.add_argument("--seconds", type=finite_float, default=10.0, help="seconds of updates per batch size (default: %(default)s)")
     learner.add_argument("--episodes", type=int, default=20, help="episodes of the training run; 0 skips it (default: %(default)s)")
@@ -240,5 +241,5 @@ def _learner(args: argparse.Namespace) -> int:
 
     if args.seconds <= 0 or args.episodes < 0:
         raise OptionError("--seconds must be positive and --episodes at least 0")
-    learner_bench(args.preset, args.scene, args.seconds, args.episodes, torch_threads=args.torch_threads)
+    learner_bench(args.preset, args.scene, args.seconds, args.episodes, torch_threads=args.torch_threads, arch=args.arch)
     return 0
