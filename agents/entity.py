@@ -14,16 +14,16 @@ in a row, does.
 
 The weights are shared by every robot (as ``share_weights``): one actor and
 one critic per twin head, the robots' rows folded into the batch. The critic
-of robot i gets the learner's robot-first input (``MADDPG.joint``: robot i's
-observation and action first) and builds the centralised view from it:
+encodes the cell once per sample, in the cell's frame (the learner leaves
+its input in index order, ``MADDPG.joint``), from every robot's own block:
 
-- robot i's token: its own 6 numbers and its action;
-- one token per other robot k, from k's own block (not i's masked slot): its
-  position and velocity relative to robot i, its welding flag and seam
-  progress, and its action a_k;
-- the arcs as robot i sees them (every arc is visible to every robot);
-- the obstacles as any robot sees them, placed relative to robot i (an
-  obstacle no robot senses is masked out).
+- a token per robot: its own 6 numbers, its action, and the end of the seam
+  it welds now (so the critic sees who welds what);
+- a token per arc: its ends, welded, and being welded;
+- a token per obstacle that some robot senses (one no robot senses is masked);
+
+and Q_i is robot i's token reading all of them, so every robot's critic
+shares one encoding and robot i's own token tells Q_i which robot it is.
 
 Set-valued inputs make the outputs independent of the order of the arcs,
 the obstacles and (for the critic) the other robots, which the tests check.
@@ -39,6 +39,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from weldcell.observations import ARC_SIZE, ARC_WELDED, ARC_WELDED_BY_ME, NEIGHBOUR_SIZE, OBSTACLE_SIZE, SELF_SIZE, observation_size
+
 
 @dataclass(frozen=True)
 class Layout:
