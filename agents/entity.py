@@ -33,12 +33,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from weldcell.observations import ARC_SIZE, ARC_WELDED, ARC_WELDED_BY_ME, NEIGHBOUR_SIZE, OBSTACLE_SIZE, SELF_SIZE, observation_size
+from weldcell.observations import (ARC_SIZE, ARC_WELDED, ARC_WELDED_BY_ME, NEIGHBOUR_SIZE, OBSTACLE_SIZE, SELF_SIZE, observation_layout,
+                                   observation_size)
 
 
 @dataclass(frozen=True)
@@ -58,13 +60,16 @@ class Layout:
                              f"(6 + 7 m + 6 (n - 1) + 4 k numbers, weldcell.observations)")
         return cls(n_robots, n_arcs, rest // OBSTACLE_SIZE)
 
+    @cached_property
+    def _blocks(self) -> dict[str, slice]:
+        return observation_layout(self.n_robots, self.n_arcs, self.n_obstacles)
+
     def split(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(..., obs_dim) -> self (..., 6), arcs (..., m, 7), neighbours (..., n-1, 6), obstacles (..., k, 4)."""
-        n, m, k = self.n_robots, self.n_arcs, self.n_obstacles
-        a = SELF_SIZE + ARC_SIZE * m
-        b = a + NEIGHBOUR_SIZE * (n - 1)
-        return (rows[..., :SELF_SIZE], rows[..., SELF_SIZE:a].unflatten(-1, (m, ARC_SIZE)),
-                rows[..., a:b].unflatten(-1, (n - 1, NEIGHBOUR_SIZE)), rows[..., b:].unflatten(-1, (k, OBSTACLE_SIZE)))
+        b = self._blocks
+        return (rows[..., b["self"]], rows[..., b["arcs"]].unflatten(-1, (self.n_arcs, ARC_SIZE)),
+                rows[..., b["neighbours"]].unflatten(-1, (self.n_robots - 1, NEIGHBOUR_SIZE)),
+                rows[..., b["obstacles"]].unflatten(-1, (self.n_obstacles, OBSTACLE_SIZE)))
 
 
 def _mlp(widths: Sequence[int]) -> nn.Sequential:
@@ -189,7 +194,7 @@ class EntityCritics(nn.Module):
         """The independent networks (each clipped on its own): one per twin head."""
         return list(self.nets)
 
-    def cell_tokens(self, joint_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def cell_tokens(self, joint_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """The cell in its own frame from (M, B, N*obs_dim): robots (M, B, N, 8) before their actions, arcs
         (M, B, m, 6), and obstacles (M, B, k, 4) with their mask (M, B, k)."""
         n = self.layout.n_robots
@@ -219,15 +224,15 @@ class EntityCritics(nn.Module):
         robots, arcs, (obstacles, seen) = self.cell_tokens(joint_obs)
         actions = joint_act.unflatten(-1, (n, self.act_dim))
         robots = torch.cat([robots.expand(rows, *robots.shape[1:]), actions.expand(rows, *actions.shape[1:])], dim=-1)
+        masks = [_all(robots), _all(arcs).expand(rows, -1, -1)] + ([seen.expand(rows, -1, -1)] if self.layout.n_obstacles else [])
+        mask = torch.cat(masks, dim=-1)  # the same for every head
         out = []
         for net in self.nets[: self.n_heads if heads is None else heads]:
             e_robots = net.encode("robot", robots)  # (rows, B, n, w)
             tokens = [e_robots, net.encode("arc", arcs).expand(rows, -1, -1, -1)]
-            masks = [_all(robots), _all(arcs).expand(rows, -1, -1)]
             if self.layout.n_obstacles:
                 tokens.append(net.encode("obstacle", obstacles).expand(rows, -1, -1, -1))
-                masks.append(seen.expand(rows, -1, -1))
-            tokens_, mask = torch.cat(tokens, dim=-2), torch.cat(masks, dim=-1)
+            tokens_ = torch.cat(tokens, dim=-2)
             if rows == 1:  # every robot reads the one encoding: (1, B, n, 1) -> (n, B)
                 out.append(net.read(e_robots, tokens_, mask)[0, :, :, 0].T)
             else:  # row i is robot i's: only robot i reads it -> (n, B)
