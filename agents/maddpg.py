@@ -295,14 +295,15 @@ class MADDPG:
     def _cloning_loss(self, b: Batch, pre: torch.Tensor, q: torch.Tensor, acting: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
         """λ_BC mean|Q| mean_j keep_j (μ_i(o_i^j) - a_demo,i^j)² for every robot i -> (N,) (``demo_bc_weight``).
 
-        keep_j: row j is a demonstration's, robot i acted, and Q_i1 values the demonstrator's action above
-        μ_i(o_i) (Nair et al. 2018's Q-filter), so the actor is pulled to the demonstrations only where
-        its critic does not already prefer its own action. mean|Q| (as in TD3+BC) makes λ_BC unitless.
+        keep_j: row j is a demonstration's, robot i acted, and (with ``demo_bc_q_filter``) Q_i1 values the
+        demonstrator's action above μ_i(o_i) (Nair et al. 2018's Q-filter), so the actor is pulled to the
+        demonstrations only where its critic does not already prefer its own action. mean|Q| (as in TD3+BC) makes λ_BC unitless.
         """
         expert = self._own(b.expert)  # (N, S, act_dim)
         with torch.no_grad():
-            q_expert = self._first_q_with_own(b, expert)
-            keep = b.demo.expand(self.n_agents, -1) * acting * (q_expert > q).to(q.dtype)
+            keep = b.demo.expand(self.n_agents, -1) * acting
+            if self.config.demo_bc_q_filter:  # one more pass of the first critics, without gradient
+                keep = keep * (self._first_q_with_own(b, expert) > q).to(q.dtype)
             scale = (q.abs() * acting).sum(dim=1) / count
         cloning = (torch.tanh(pre) - expert).pow(2).sum(dim=2)
         return self.config.demo_bc_weight * scale * (cloning * keep).sum(dim=1) / count

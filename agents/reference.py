@@ -87,8 +87,9 @@ class ReferenceLearner:
             loss = loss + self.config.actor_action_l2 * (pre.pow(2).mean(dim=1) * acting).sum() / count
         if self.config.demo_bc_weight > 0.0:  # behaviour cloning on demonstration rows, behind the Q-filter
             with torch.no_grad():
-                q_expert = self._first_q_with_own(i, b, b.expert[:, i])
-                keep = b.demo * acting * (q_expert > q).to(q.dtype)
+                keep = b.demo * acting
+                if self.config.demo_bc_q_filter:
+                    keep = keep * (self._first_q_with_own(i, b, b.expert[:, i]) > q).to(q.dtype)
                 scale = (q.abs() * acting).sum() / count
             cloning = ((torch.tanh(pre) - b.expert[:, i]) ** 2).sum(dim=1)
             loss = loss + self.config.demo_bc_weight * scale * (cloning * keep).sum() / count

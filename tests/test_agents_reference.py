@@ -25,6 +25,8 @@ CASES = {
     "team reward, action penalty": dataclasses.replace(FAST, target_noise_std=0.0, shared_reward=True, actor_action_l2=0.1, reward_scale=0.5),
     "contact multiplier": dataclasses.replace(MATD3, target_noise_std=0.0, contact_multiplier_step=0.5),
     "demonstration cloning": dataclasses.replace(MATD3, target_noise_std=0.0, demo_episodes=20, demo_bc_weight=2.0),
+    "demonstration cloning, no Q-filter": dataclasses.replace(MATD3, target_noise_std=0.0, demo_episodes=20, demo_bc_weight=2.0,
+                                                             demo_bc_q_filter=False),
 }
 MULTIPLIER = {"contact multiplier": 2.5}
 """λ of the cases that set one (k3 r_c of the stored costs then weighs 2.5 times in the TD target)."""
@@ -115,6 +117,12 @@ def test_cloning_pulls_only_demonstration_rows_the_critic_prefers():
     assert torch.all(extra >= 0) and torch.any(extra > 0)
     no_demo = Batch(**{**{f: getattr(b, f) for f in Batch.__dataclass_fields__}, "demo": torch.zeros_like(b.demo)})
     torch.testing.assert_close(learner.actor_losses(no_demo), plain.actor_losses(no_demo))
+    # Without the filter every demonstration row a robot acted on is cloned, the rows the critic rejected too.
+    unfiltered = _learner(dataclasses.replace(config, demo_bc_q_filter=False))
+    every = b.demo.expand(N, -1) * acting
+    by_hand = 2.0 * (q_mu.abs() * acting).sum(dim=1) / count * (((torch.tanh(pre) - learner._own(b.expert)) ** 2).sum(dim=2) * every).sum(dim=1) / count
+    torch.testing.assert_close(unfiltered.actor_losses(b) - plain.actor_losses(b), by_hand, rtol=1e-10, atol=1e-12)
+    assert torch.all(by_hand > extra - 1e-12) and torch.any(by_hand > extra + 1e-6)
 
 
 def test_matd3_target_smoothing_by_hand():
