@@ -116,5 +116,5 @@ def _render(checkpoint: Path, scene: str, task: dict, out: Path, device: str) ->
     except WeldcellError as exc:
         print(f"video skipped: {exc}")
         return None
-    print(f"video: {video.path} ({video.steps} steps, {video.arcs_welded}/{video.n_arcs} arcs welded)")
+    print(f"video: {video.path} ({video.steps} steps, {video.arcs_welded}/{video.n_arcs} arcs welded, GL backend {video.backend})")
     return video.path
