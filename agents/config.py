@@ -165,7 +165,7 @@ class TrainConfig:
     demo_policy: str = "planner"
     """The scripted policy of the demo_episodes (weldcell.policies.make_policy): planner (the reference plan's tracker) or greedy."""
     demo_bc_weight: float = 0.0
-    """λ_BC: weight of a behaviour-cloning term in the actor loss on the demonstration rows, λ_BC mean|Q| (μ_i(o_i) - a_demo)², kept only where the critic values the demonstrator's action above the actor's (Nair et al. 2018's Q-filter); 0 is off (agents/demonstrations.py)."""
+    """λ_BC: weight of a behaviour-cloning term in the actor loss on the demonstration rows, λ_BC mean|Q| (μ_i(o_i) - a_demo)², with demo_bc_q_filter kept only where the critic values the demonstrator's action above the actor's (Nair et al. 2018's Q-filter); 0 is off (agents/demonstrations.py)."""
     demo_bc_q_filter: bool = True
     """Keep the cloning term only on rows where the first critic values the demonstrator's action above the actor's (the Q-filter: one more critic pass per actor step); False clones every demonstration row a robot acted on, as TD3+BC does."""
 

@@ -85,7 +85,7 @@ class ReferenceLearner:
         loss = -(q * acting).sum() / count
         if self.config.actor_action_l2 > 0.0:
             loss = loss + self.config.actor_action_l2 * (pre.pow(2).mean(dim=1) * acting).sum() / count
-        if self.config.demo_bc_weight > 0.0:  # behaviour cloning on demonstration rows, behind the Q-filter
+        if self.config.demo_bc_weight > 0.0:  # behaviour cloning on demonstration rows, behind the Q-filter unless demo_bc_q_filter is off
             with torch.no_grad():
                 keep = b.demo * acting
                 if self.config.demo_bc_q_filter:
