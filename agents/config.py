@@ -403,8 +403,16 @@ FAST = dataclasses.replace(
 # seeds the judging never uses) before its policy becomes best.pt, and competes on all 100: on the 4-robot
 # generated cell a policy perfect on its 30 judged at 90 % obstacle-free, while the run's final was solved.
 # It costs about 1 s per confirmation (70 episodes side by side) and changes no training step.
+# Its first 40 episodes are the planner's, and every actor step clones them (demo_bc_weight 0.4, λ_BC mean|Q|
+# (μ_i(o_i) - a_demo)² on the demonstration rows, TD3+BC's form) without the Q-filter: with the filter, early
+# in a run a still-poor critic drops planner rows by chance, and on the 4-robot generated cell the 10-min
+# budget ran out first (final solved 0 of 3 seeds; unfiltered 3 of 3, first solved at 5.9-6.6 min). On
+# paper, seeds 0-9 (AMD EPYC, 2026-12-24): best and final solved 10 of 10, time to solve median 1.3 min,
+# at most 1.9 (20 demonstrations, no cloning: 3.0 / 3.6), paths 1.00-1.01x the planner's (1.03-1.09x).
+# docs/results.md, "Cloning without the Q-filter on the 4-robot cell" and the generated tables.
 MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.0005, lr_decay_start=200,
-                            noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=20, eval_confirm_episodes=70)
+                            noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=40, demo_bc_weight=0.4,
+                            demo_bc_q_filter=False, eval_confirm_episodes=70)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
 """Named presets selectable with ``weldcell train --preset``."""
@@ -449,6 +457,11 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # the planner's (105.2, 104.9 steps against greedy's 104.7); shared, every final of 10 seeds welds the
     # planner's way (docs/results.md, "Demonstrations"; with MATD3's τ̄ 0.0005, above).
     "welding_reward_sharing": 1.0,
+    # r_c's robot term (eq. 5) of a free robot fires 5 cm before it touches a welding one: a welder cannot
+    # steer round it, and on the 4-robot generated cell the contacts left were free robots grazing welders
+    # (removed in 4 of 6 seeds by the margin alone; docs/results.md, "Shared weights, a state critic and the
+    # 4-robot cell's contacts").
+    "welder_clearance_margin_m": 0.05,
 })
 
 TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": MATD3_TRAIN_TASK}
