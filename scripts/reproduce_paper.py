@@ -25,7 +25,8 @@ runs two at once, one thread each, 6.6-8.5 min a run on the AMD EPYC):
   10 runs: about 55 min.
 - ``weights``: the four weight sets of eq. (2) x ``paper`` and ``paper_b`` (each
   trained on its own layout) x ``--weight-seeds 0-4``: solved best / final
-  n/5 and the mean metrics per (weights, layout). 40 runs: 2-3 h.
+  n/5 and the mean metrics per (weights, layout). 40 runs: 2-3 h; 35 after the seeds part, whose judged
+  runs of seeds 0-4 are the default weights on ``paper`` (linked, not trained again, when their options match).
 - ``layouts``: 5 generated cells (2-4 robots, 4-8 arcs, 0-4 obstacles; their
   XML under ``--out/layouts/scenes/``) x ``--layout-seeds 0-2``, each trained with
   the preset unchanged, its own episodes included (the issue's "no tuning"),
@@ -378,7 +379,27 @@ def part_weights(args, refs: References) -> None:
         base_spec(args, refs, "weights", f"{weights}_{layout}", layout, weights, s, args.episodes)
         for weights in WEIGHT_PRESETS for layout in LAYOUTS for s in args.weight_seeds
     ]
+    for spec in specs:
+        link_seeds_run(args, refs, spec)
     run_part(args, "weights", specs, started)
+
+
+def link_seeds_run(args, refs: References, spec: StudyRun) -> bool:
+    """The default weights on ``paper`` are the seeds part's run of that seed: link its folder rather than train it twice.
+
+    Only a judged seeds run trained with the options this command asks for (``config_conflicts``) is linked,
+    as a relative symlink ``weights/equal_paper_seed<k> -> ../seeds/equal_paper_seed<k>``; an existing weights
+    folder is kept. True when it linked.
+    """
+    if spec.run_dir.exists() or spec.run_dir.is_symlink():
+        return False
+    twin = base_spec(args, refs, "seeds", spec.name, spec.scene, spec.weights, spec.seed, spec.episodes)
+    if spec.weights != DEFAULT_WEIGHTS or spec.scene != "paper" or read_judged(twin.run_dir) is None or config_conflicts(twin):
+        return False
+    spec.run_dir.parent.mkdir(parents=True, exist_ok=True)
+    spec.run_dir.symlink_to(Path("..") / twin.run_dir.parent.name / twin.run_dir.name, target_is_directory=True)
+    print(f"== {spec.label}: the seeds part's run of the same scene, weights, seed and options, linked", flush=True)
+    return True
 
 
 def layout_name(robots: int, arcs: int, obstacles: int, seed: int) -> str:

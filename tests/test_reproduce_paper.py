@@ -94,3 +94,32 @@ def test_generated_layouts_train_the_preset_unchanged():
     unbudgeted = {**stopped, "episodes": 400, "train_overrides": {}, "train_wall_s": 840.0}
     assert module.budget_mark(unbudgeted, 10.0) == " (over)"
     assert module.budget_mark({**unbudgeted, "train_wall_s": 420.0}, 10.0) == ""
+
+
+def test_the_weights_part_links_the_seeds_runs_it_shares(tmp_path):
+    """(equal, paper, seed k) is the seeds part's run k: linked when judged with the same options, else trained."""
+    import argparse
+
+    from agents.config import DEFAULT_PRESET
+
+    module = _module()
+    args = argparse.Namespace(out=tmp_path, preset=DEFAULT_PRESET, skip_train=False, set={}, train_task={}, episodes=None)
+    refs = module.References(tmp_path)
+    refs.data = {f"{layout}|{w}": {"greedy": {"makespan_steps_mean": 100.0}} for layout in module.LAYOUTS for w in module.WEIGHT_PRESETS}
+    seeds_run = tmp_path / "seeds" / "equal_paper_seed0"
+    seeds_run.mkdir(parents=True)
+    (seeds_run / "judge.json").write_text(json.dumps({"best": {}, "final": {}}))
+    spec = module.base_spec(args, refs, "weights", "equal_paper", "paper", "equal", 0, None)
+    assert module.link_seeds_run(args, refs, spec)
+    assert spec.run_dir.is_symlink() and module.read_judged(spec.run_dir) is not None
+    assert not module.link_seeds_run(args, refs, spec)  # already there: kept
+    # Other weights, another layout, an unjudged seed: nothing to share.
+    for name, scene, weights, seed in (("weld_paper", "paper", "weld", 0), ("equal_paper_b", "paper_b", "equal", 0), ("equal_paper", "paper", "equal", 1)):
+        other = module.base_spec(args, refs, "weights", name, scene, weights, seed, None)
+        assert not module.link_seeds_run(args, refs, other) and not other.run_dir.exists()
+    # A seeds run whose config.json differs from what is asked (agents.study.config_conflicts) is not linked.
+    (tmp_path / "seeds" / "equal_paper_seed2").mkdir()
+    (tmp_path / "seeds" / "equal_paper_seed2" / "judge.json").write_text(json.dumps({"best": {}, "final": {}}))
+    module.config_conflicts = lambda spec: ["lr_actor 0.001 -> 0.002"] if spec.seed == 2 else []
+    third = module.base_spec(args, refs, "weights", "equal_paper", "paper", "equal", 2, None)
+    assert not module.link_seeds_run(args, refs, third) and not third.run_dir.exists()
