@@ -386,10 +386,10 @@ FAST = dataclasses.replace(
 # welding ahead (eq. 3) outweighs the same r_c; with r_c x 4 in training too (MATD3_TRAIN_TASK) the
 # best and final checkpoints were solved in 10 of 10 seeds (AMD EPYC, 2026-12-21; docs/results.md,
 # "A longer horizon with r_c x 4").
-# Its first 20 episodes act with the reference planner's tracker plus the episode's noise instead of the
-# actors (demonstrations, agents/demonstrations.py): the replay buffer holds from the start what welding
-# every arc without contact, the planner's way, looks like. 10 seeds on paper (AMD EPYC, two runs at once,
-# 2026-12-22): time to solve median 2.3 min, at most 3.3 (4.0 / 6.7 without); every best checkpoint
+# Its first episodes (20 then, 40 now: below) act with the reference planner's tracker plus the episode's
+# noise instead of the actors (demonstrations, agents/demonstrations.py): the replay buffer holds from the
+# start what welding every arc without contact, the planner's way, looks like. 20, over 10 seeds on paper
+# (AMD EPYC, two runs at once, 2026-12-22): time to solve median 2.3 min, at most 3.3 (4.0 / 6.7 without); every best checkpoint
 # welds the planner's way (88.8-91.3 steps; without, 4 of 10 welded greedy's, 102.2-104.1) over 1.03-1.13x
 # the planner's path (1.01-1.54x); 2 finals drifted to greedy's way and miss it (105.2, 104.9 against
 # 104.7), so the final is solved in 8 of 10 (10 of 10 without). On the collision weight set (1,1,5), whose
