@@ -168,6 +168,8 @@ class TrainConfig:
     """λ_BC: weight of a behaviour-cloning term in the actor loss on the demonstration rows, λ_BC mean|Q| (μ_i(o_i) - a_demo)², with demo_bc_q_filter kept only where the critic values the demonstrator's action above the actor's (Nair et al. 2018's Q-filter); 0 is off (agents/demonstrations.py)."""
     demo_bc_q_filter: bool = True
     """Keep the cloning term only on rows where the first critic values the demonstrator's action above the actor's (the Q-filter: one more critic pass per actor step); False clones every demonstration row a robot acted on, as TD3+BC does."""
+    demo_bc_q_filter_start: int = 0
+    """With demo_bc_q_filter, the episode from which the filter applies (on the schedules' clock, so over a --max-minutes budget with schedule_over_budget); before it every demonstration row is cloned, while the critic that would decide is still poor. 0: from the start."""
 
     # --- collection ---
     # Measured (2 shared cores) on the learning-test cell, tests/test_learning.py's config with an
@@ -247,6 +249,7 @@ class TrainConfig:
             "entity_width": (self.entity_width >= 1, "a whole number >= 1"),
             "entity_heads": (self.entity_heads >= 1 and self.entity_width % max(self.entity_heads, 1) == 0,
                              f"a whole number >= 1 that divides entity_width ({self.entity_width})"),
+            "demo_bc_q_filter_start": (self.demo_bc_q_filter_start >= 0, "a whole number of episodes >= 0 (0: the Q-filter from the start)"),
             "demo_bc_weight": (self.demo_bc_weight >= 0.0 and (self.demo_bc_weight == 0.0 or self.demo_episodes > 0),
                                "a number >= 0, and > 0 only with --demo-episodes > 0 (it clones the demonstrations)"),
             "noise_std_start": (self.noise_std_start >= 0.0, "a number >= 0"),
@@ -403,16 +406,17 @@ FAST = dataclasses.replace(
 # seeds the judging never uses) before its policy becomes best.pt, and competes on all 100: on the 4-robot
 # generated cell a policy perfect on its 30 judged at 90 % obstacle-free, while the run's final was solved.
 # It costs about 1 s per confirmation (70 episodes side by side) and changes no training step.
-# Its first 40 episodes are the planner's, and every actor step clones them (demo_bc_weight 0.4, λ_BC mean|Q|
-# (μ_i(o_i) - a_demo)² on the demonstration rows, TD3+BC's form) without the Q-filter: with the filter, early
-# in a run a still-poor critic drops planner rows by chance, and on the 4-robot generated cell the 10-min
-# budget ran out first (final solved 0 of 3 seeds; unfiltered 3 of 3, first solved at 5.9-6.6 min). On
-# paper, seeds 0-9 (AMD EPYC, 2026-12-24): best and final solved 10 of 10, time to solve median 1.3 min,
-# at most 1.9 (20 demonstrations, no cloning: 3.0 / 3.6), paths 1.00-1.01x the planner's (1.03-1.09x).
-# docs/results.md, "Cloning without the Q-filter on the 4-robot cell" and the generated tables.
+# Its first 40 episodes are the planner's, and the actors clone them (demo_bc_weight 0.4, λ_BC mean|Q|
+# (μ_i(o_i) - a_demo)² on the demonstration rows, TD3+BC's form), every row until episode 150 and behind
+# the Q-filter from then on. Filtered from the start, a still-poor critic drops planner rows by chance, and
+# on the 4-robot generated cell the 10-min budget ran out first (final solved 0 of 3 seeds; unfiltered 3 of
+# 3, first solved at 5.9-6.6 min). Unfiltered to the end, the actors stay on the planner's way where it is
+# slower than greedy's (2 of the 5 generated cells: gen1 planner 98.0 steps, greedy 90.1; the finals of
+# seeds 0-1 welded in 93.1 and 92.3, not solved). docs/results.md, "Cloning without the Q-filter on the
+# 4-robot cell" and the generated tables.
 MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.0005, lr_decay_start=200,
                             noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=40, demo_bc_weight=0.4,
-                            demo_bc_q_filter=False, eval_confirm_episodes=70)
+                            demo_bc_q_filter=True, demo_bc_q_filter_start=150, eval_confirm_episodes=70)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
 """Named presets selectable with ``weldcell train --preset``."""

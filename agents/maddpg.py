@@ -207,6 +207,8 @@ class MADDPG:
         """The learning rates' current fraction of the config's (:meth:`set_lr_factor`)."""
         self.contact_multiplier = 1.0
         """λ: the TD targets see r + (λ - 1) k3 r_c, the collision part rescaled (the trainer's contact constraint; 1: eq. 2 as stored)."""
+        self.bc_q_filter = config.demo_bc_q_filter and config.demo_bc_q_filter_start == 0
+        """The cloning term's Q-filter is on (the trainer turns it on at ``demo_bc_q_filter_start``)."""
 
     def _state_columns(self, n_arcs: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Where the state's numbers sit in an observation row (weldcell.observations): arc j's welded flag and its welded-by-me-now flag."""
@@ -295,14 +297,14 @@ class MADDPG:
     def _cloning_loss(self, b: Batch, pre: torch.Tensor, q: torch.Tensor, acting: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
         """λ_BC mean|Q| mean_j keep_j (μ_i(o_i^j) - a_demo,i^j)² for every robot i -> (N,) (``demo_bc_weight``).
 
-        keep_j: row j is a demonstration's, robot i acted, and (with ``demo_bc_q_filter``) Q_i1 values the
+        keep_j: row j is a demonstration's, robot i acted, and (with ``bc_q_filter``) Q_i1 values the
         demonstrator's action above μ_i(o_i) (Nair et al. 2018's Q-filter), so the actor is pulled to the
         demonstrations only where its critic does not already prefer its own action. mean|Q| (as in TD3+BC) makes λ_BC unitless.
         """
         expert = self._own(b.expert)  # (N, S, act_dim)
         with torch.no_grad():
             keep = b.demo.expand(self.n_agents, -1) * acting
-            if self.config.demo_bc_q_filter:  # one more pass of the first critics, without gradient
+            if self.bc_q_filter:  # one more pass of the first critics, without gradient
                 keep = keep * (self._first_q_with_own(b, expert) > q).to(q.dtype)
             scale = (q.abs() * acting).sum(dim=1) / count
         cloning = (torch.tanh(pre) - expert).pow(2).sum(dim=2)

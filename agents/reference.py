@@ -52,6 +52,7 @@ class ReferenceLearner:
         self.critics = [[_mlp(learner.critics.net, row(h, i)) for h in range(heads)] for i in range(n)]
         self.target_critics = [[_mlp(learner.target_critics.net, row(h, i)) for h in range(heads)] for i in range(n)]
         self.contact_multiplier = learner.contact_multiplier
+        self.bc_q_filter = learner.bc_q_filter
 
     def target(self, i: int, b: Batch, target_noise: torch.Tensor | None = None) -> torch.Tensor:
         """y^j = r_i + γ (1 - terminated) min_h Q'_ih(x', a'_1..a'_N) for robot i's minibatch (line 12; γ^h for n-step rows)."""
@@ -85,10 +86,10 @@ class ReferenceLearner:
         loss = -(q * acting).sum() / count
         if self.config.actor_action_l2 > 0.0:
             loss = loss + self.config.actor_action_l2 * (pre.pow(2).mean(dim=1) * acting).sum() / count
-        if self.config.demo_bc_weight > 0.0:  # behaviour cloning on demonstration rows, behind the Q-filter unless demo_bc_q_filter is off
+        if self.config.demo_bc_weight > 0.0:  # behaviour cloning on demonstration rows, behind the Q-filter while it is on
             with torch.no_grad():
                 keep = b.demo * acting
-                if self.config.demo_bc_q_filter:
+                if self.bc_q_filter:
                     keep = keep * (self._first_q_with_own(i, b, b.expert[:, i]) > q).to(q.dtype)
                 scale = (q.abs() * acting).sum() / count
             cloning = ((torch.tanh(pre) - b.expert[:, i]) ** 2).sum(dim=1)

@@ -320,6 +320,7 @@ class Trainer:
                 t_round, round_start = time.perf_counter(), self.episode
                 schedule = self._schedule_episode(total)  # read once: the noise and the learning rates agree
                 self.learner.set_lr_factor(lr_factor(cfg.lr_decay_start, schedule, total))
+                self.learner.bc_q_filter = cfg.demo_bc_q_filter and schedule >= cfg.demo_bc_q_filter_start
                 # 1-3: a round of episodes with exploration noise, stored, updating as transitions come in.
                 rows = self._collect_round(min(self.num_envs, total - self.episode), schedule)
                 # 4: commit. From here to the next round a signal only sets _stop_signal: the round is committed whole.

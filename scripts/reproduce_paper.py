@@ -336,6 +336,19 @@ def parse_overrides(items: list[str], preset: str) -> dict[str, Any]:
     return overrides
 
 
+def parse_cells(text: str | None) -> list[str] | None:
+    """``--layout-cells`` -> names or genK prefixes of GENERATED cells (None: all), each checked."""
+    if text is None:
+        return None
+    names = [layout_name(r, a, o, s) for r, a, o, s in GENERATED]
+    wanted = [w.strip() for w in text.split(",") if w.strip()]
+    unknown = [w for w in wanted if not any(chosen_cell(n, [w]) for n in names)]
+    if not wanted or unknown:
+        raise ValueError(f"--layout-cells {text!r}: {'unknown ' + ', '.join(unknown) if unknown else 'empty'}; "
+                         f"give names or genK prefixes of {', '.join(names)}")
+    return wanted
+
+
 def parse_task_options(items: list[str]) -> dict[str, Any]:
     """``--train-task OPTION=VALUE`` items -> TaskConfig options (JSON values), checked by TaskConfig."""
     from weldcell.config import TaskConfig
@@ -422,6 +435,11 @@ def layout_scenes(out: Path) -> list[tuple[str, Path, tuple[int, int, int, int]]
     return scenes
 
 
+def chosen_cell(name: str, wanted: list[str] | None) -> bool:
+    """``--layout-cells``: a cell is run when no list is given, or the list names it whole or by its ``genK`` prefix."""
+    return wanted is None or any(name == w or name.split("_")[0] == w for w in wanted)
+
+
 def layout_episodes(args) -> int:
     """The preset's own episodes (--episodes for smoke tests): a generated cell gets the preset unchanged.
 
@@ -449,9 +467,12 @@ def layout_overrides(args) -> dict[str, Any]:
 def part_layouts(args, refs: References) -> None:
     started = time.time()
     episodes = layout_episodes(args)
+    # The largest cells first: they take the whole budget, so with --jobs > 1 the part ends sooner
+    # (longest first), and the cell most likely to miss is known first.
+    cells = [cell for cell in reversed(layout_scenes(args.out)) if chosen_cell(cell[0], args.layout_cells)]
     specs = [
         dataclasses.replace(base_spec(args, refs, "layouts", name, str(path), DEFAULT_WEIGHTS, s, episodes), train_overrides=layout_overrides(args))
-        for name, path, _ in layout_scenes(args.out) for s in args.layout_seeds
+        for name, path, _ in cells for s in args.layout_seeds
     ]
     run_part(args, "layouts", specs, started)
     record = read_json(args.out / "layouts" / "part.json", {})
@@ -822,6 +843,8 @@ def main() -> int:
     parser.add_argument("--seeds", default="0-9", help="seeds of the seeds part (default: 0-9)")
     parser.add_argument("--weight-seeds", default="0-4", help="seeds of each (weights, layout) of the weights part (default: 0-4)")
     parser.add_argument("--layout-seeds", default="0-2", help="seeds of each generated layout (default: 0-2)")
+    parser.add_argument("--layout-cells", default=None, metavar="NAME,...",
+                        help="only these generated cells, by name or genK prefix, e.g. gen5 or gen1,gen5_4r8a4o (default: all five)")
     parser.add_argument("--layout-minutes", type=float, default=10.0,
                         help="training budget per layout run, in minutes: a run still short of the preset's episodes "
                              "stops at the first episode past it (TrainConfig.max_minutes) (default: 10)")
@@ -845,6 +868,7 @@ def main() -> int:
         args.seeds = parse_seeds(args.seeds, "--seeds")
         args.weight_seeds = parse_seeds(args.weight_seeds, "--weight-seeds")
         args.layout_seeds = parse_seeds(args.layout_seeds, "--layout-seeds")
+        args.layout_cells = parse_cells(args.layout_cells)
     except ValueError as exc:
         parser.error(str(exc))
     try:

@@ -25,7 +25,7 @@ CASES = {
     "team reward, action penalty": dataclasses.replace(FAST, target_noise_std=0.0, shared_reward=True, actor_action_l2=0.1, reward_scale=0.5),
     "contact multiplier": dataclasses.replace(MATD3, target_noise_std=0.0, contact_multiplier_step=0.5),
     "demonstration cloning": dataclasses.replace(MATD3, target_noise_std=0.0, demo_episodes=20, demo_bc_weight=2.0,
-                                                 demo_bc_q_filter=True),
+                                                 demo_bc_q_filter=True, demo_bc_q_filter_start=0),
     "demonstration cloning, no Q-filter": dataclasses.replace(MATD3, target_noise_std=0.0, demo_episodes=20, demo_bc_weight=2.0,
                                                              demo_bc_q_filter=False),
 }

@@ -470,3 +470,26 @@ def test_demonstrations_need_a_scripted_policy_that_welds(tmp_path, scene, monke
     trainer = Trainer(dataclasses.replace(TINY, demo_episodes=1), scene, TASK, tmp_path / "run", log=quiet)
     with pytest.raises(OptionError, match=r"--demo-policy planner: it failed on .*\(ValueError: no plan\).*--demo-episodes 0"):
         trainer.train(progress=False)
+
+
+def test_the_cloning_filter_starts_at_its_episode(tmp_path, scene):
+    # Before demo_bc_q_filter_start every demonstration row is cloned; from it on, the Q-filter decides.
+    config = dataclasses.replace(TINY, episodes=4, demo_episodes=1, demo_bc_weight=0.5, demo_bc_q_filter=True, demo_bc_q_filter_start=2,
+                                 eval_every_episodes=0)
+    trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
+    assert not trainer.learner.bc_q_filter
+    seen: list[tuple[int, bool]] = []
+    collect = trainer._collect_round
+
+    def recording(count, schedule_episode=None):
+        seen.append((trainer.episode, trainer.learner.bc_q_filter))
+        return collect(count, schedule_episode)
+
+    trainer._collect_round = recording
+    trainer.train(progress=False)
+    assert seen == [(0, False), (1, False), (2, True), (3, True)]
+    # Without the filter it never turns on; with start 0 it is on from the first update.
+    assert not Trainer(dataclasses.replace(config, demo_bc_q_filter=False), scene, TASK, tmp_path / "a", log=quiet).learner.bc_q_filter
+    assert Trainer(dataclasses.replace(config, demo_bc_q_filter_start=0), scene, TASK, tmp_path / "b", log=quiet).learner.bc_q_filter
+    with pytest.raises(OptionError, match="--demo-bc-q-filter-start"):
+        dataclasses.replace(TINY, demo_bc_q_filter_start=-1)

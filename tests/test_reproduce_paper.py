@@ -123,3 +123,15 @@ def test_the_weights_part_links_the_seeds_runs_it_shares(tmp_path):
     module.config_conflicts = lambda spec: ["lr_actor 0.001 -> 0.002"] if spec.seed == 2 else []
     third = module.base_spec(args, refs, "weights", "equal_paper", "paper", "equal", 2, None)
     assert not module.link_seeds_run(args, refs, third) and not third.run_dir.exists()
+
+
+def test_layout_cells_are_chosen_by_name_or_prefix():
+    import pytest
+
+    module = _module()
+    assert module.parse_cells(None) is None
+    assert module.parse_cells("gen1, gen5_4r8a4o") == ["gen1", "gen5_4r8a4o"]
+    assert module.chosen_cell("gen1_2r4a0o", ["gen1"]) and module.chosen_cell("gen5_4r8a4o", ["gen5_4r8a4o"])
+    assert not module.chosen_cell("gen2_2r5a2o", ["gen1", "gen5_4r8a4o"]) and module.chosen_cell("gen2_2r5a2o", None)
+    with pytest.raises(ValueError, match="unknown gen9.*gen1_2r4a0o"):
+        module.parse_cells("gen1,gen9")
