@@ -47,8 +47,9 @@ CRITIC_INPUTS = ("observations", "state")
 """What the centralised critics see beside the actions (``--critic-input``): the N observations side by side (the paper), or the cell's state once."""
 ARCHS = ("mlp", "entity")
 """Network architectures of ``--arch``: mlp, the paper's flat MLPs; entity, token encoders and an attention readout (agents.entity)."""
-DEMO_POLICIES = ("planner", "greedy")
-"""Scripted policies that can demonstrate (TrainConfig.demo_policy); random shows nothing an untrained actor does not."""
+DEMO_POLICIES = ("planner", "greedy", "fastest")
+"""Scripted policies that can demonstrate (TrainConfig.demo_policy); random shows nothing an untrained actor does not.
+``fastest`` is whichever of planner and greedy welds the cell sooner (agents.demonstrations.fastest_policy)."""
 
 
 # The issue's solved rule on a checkpoint's evaluation metrics (agents.study judges by it; the trainer's
@@ -163,11 +164,13 @@ class TrainConfig:
     demo_episodes: int = 0
     """Episodes at the start of training driven by the scripted policy demo_policy plus the episode's noise instead of the actors, their transitions stored like any other (agents/demonstrations.py); rounds of B cells: a round that starts before this episode is all demonstrations. 0: none (the paper)."""
     demo_policy: str = "planner"
-    """The scripted policy of the demo_episodes (weldcell.policies.make_policy): planner (the reference plan's tracker) or greedy."""
+    """The scripted policy of the demo_episodes (weldcell.policies.make_policy): planner (the reference plan's tracker), greedy, or fastest: of those two, the one with the higher completion and then the shorter makespan over a few clean episodes of the cell, chosen when the run starts."""
     demo_bc_weight: float = 0.0
     """λ_BC: weight of a behaviour-cloning term in the actor loss on the demonstration rows, λ_BC mean|Q| (μ_i(o_i) - a_demo)², with demo_bc_q_filter kept only where the critic values the demonstrator's action above the actor's (Nair et al. 2018's Q-filter); 0 is off (agents/demonstrations.py)."""
     demo_bc_q_filter: bool = True
     """Keep the cloning term only on rows where the first critic values the demonstrator's action above the actor's (the Q-filter: one more critic pass per actor step); False clones every demonstration row a robot acted on, as TD3+BC does."""
+    demo_bc_weight_decay: bool = False
+    """λ_BC falls with the learning rates (lr_decay_start to the last episode), so late in a run the actors are free of a demonstrator slower than what they learned (DAPG's decaying demonstration weight, Rajeswaran et al. 2018); False keeps it constant."""
     demo_bc_q_filter_start: int = 0
     """With demo_bc_q_filter, the episode from which the filter applies (on the schedules' clock, so over a --max-minutes budget with schedule_over_budget); before it every demonstration row is cloned, while the critic that would decide is still poor. 0: from the start."""
 
@@ -389,10 +392,10 @@ FAST = dataclasses.replace(
 # welding ahead (eq. 3) outweighs the same r_c; with r_c x 4 in training too (MATD3_TRAIN_TASK) the
 # best and final checkpoints were solved in 10 of 10 seeds (AMD EPYC, 2026-12-21; docs/results.md,
 # "A longer horizon with r_c x 4").
-# Its first episodes (20 then, 40 now: below) act with the reference planner's tracker plus the episode's
-# noise instead of the actors (demonstrations, agents/demonstrations.py): the replay buffer holds from the
-# start what welding every arc without contact, the planner's way, looks like. 20, over 10 seeds on paper
-# (AMD EPYC, two runs at once, 2026-12-22): time to solve median 2.3 min, at most 3.3 (4.0 / 6.7 without); every best checkpoint
+# Its first 20 episodes act with the reference planner's tracker plus the episode's noise instead of the
+# actors (demonstrations, agents/demonstrations.py): the replay buffer holds from the start what welding
+# every arc without contact, the planner's way, looks like. 10 seeds on paper (AMD EPYC, two runs at once,
+# 2026-12-22): time to solve median 2.3 min, at most 3.3 (4.0 / 6.7 without); every best checkpoint
 # welds the planner's way (88.8-91.3 steps; without, 4 of 10 welded greedy's, 102.2-104.1) over 1.03-1.13x
 # the planner's path (1.01-1.54x); 2 finals drifted to greedy's way and miss it (105.2, 104.9 against
 # 104.7), so the final is solved in 8 of 10 (10 of 10 without). On the collision weight set (1,1,5), whose
@@ -406,17 +409,8 @@ FAST = dataclasses.replace(
 # seeds the judging never uses) before its policy becomes best.pt, and competes on all 100: on the 4-robot
 # generated cell a policy perfect on its 30 judged at 90 % obstacle-free, while the run's final was solved.
 # It costs about 1 s per confirmation (70 episodes side by side) and changes no training step.
-# Its first 40 episodes are the planner's, and the actors clone them (demo_bc_weight 0.4, λ_BC mean|Q|
-# (μ_i(o_i) - a_demo)² on the demonstration rows, TD3+BC's form), every row until episode 150 and behind
-# the Q-filter from then on. Filtered from the start, a still-poor critic drops planner rows by chance, and
-# on the 4-robot generated cell the 10-min budget ran out first (final solved 0 of 3 seeds; unfiltered 3 of
-# 3, first solved at 5.9-6.6 min). Unfiltered to the end, the actors stay on the planner's way where it is
-# slower than greedy's (2 of the 5 generated cells: gen1 planner 98.0 steps, greedy 90.1; the finals of
-# seeds 0-1 welded in 93.1 and 92.3, not solved). docs/results.md, "Cloning without the Q-filter on the
-# 4-robot cell" and the generated tables.
 MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.0005, lr_decay_start=200,
-                            noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=40, demo_bc_weight=0.4,
-                            demo_bc_q_filter=True, demo_bc_q_filter_start=150, eval_confirm_episodes=70)
+                            noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=20, eval_confirm_episodes=70)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
 """Named presets selectable with ``weldcell train --preset``."""
@@ -461,11 +455,6 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # the planner's (105.2, 104.9 steps against greedy's 104.7); shared, every final of 10 seeds welds the
     # planner's way (docs/results.md, "Demonstrations"; with MATD3's τ̄ 0.0005, above).
     "welding_reward_sharing": 1.0,
-    # r_c's robot term (eq. 5) of a free robot fires 5 cm before it touches a welding one: a welder cannot
-    # steer round it, and on the 4-robot generated cell the contacts left were free robots grazing welders
-    # (removed in 4 of 6 seeds by the margin alone; docs/results.md, "Shared weights, a state critic and the
-    # 4-robot cell's contacts").
-    "welder_clearance_margin_m": 0.05,
 })
 
 TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": MATD3_TRAIN_TASK}

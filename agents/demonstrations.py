@@ -18,7 +18,32 @@ import numpy as np
 
 from weldcell.errors import OptionError
 from weldcell.policies import make_policy
-from weldcell.rollout import PerCellPolicies
+from weldcell.rollout import PerCellPolicies, run_episodes
+
+
+FASTEST_CANDIDATES = ("planner", "greedy")
+"""The scripted policies ``demo_policy = "fastest"`` chooses between."""
+FASTEST_EPISODES = 5
+"""Episodes each candidate runs on the cell before the run starts."""
+FASTEST_SEED = 3_000_000
+"""Start seeds of those episodes: away from the judged (0..) and the selection's (1,000,000..)."""
+
+
+def fastest_policy(env, candidates: tuple[str, ...] = FASTEST_CANDIDATES, episodes: int = FASTEST_EPISODES) -> tuple[str, dict[str, tuple[float, float]]]:
+    """The candidate that welds ``env``'s cell best: the highest share of clean completed episodes, then the fewest steps.
+
+    -> (its name, {name: (clean completion rate, mean steps)}). On some cells greedy's tracker beats the planner's
+    (a generated 2-robot cell: 90.1 steps against 98.0, the same 4.06 m), and actors that clone a slower
+    demonstrator stay near it (docs/results.md). Deterministic: the same cell gives the same choice on resume.
+    """
+    seeds = [FASTEST_SEED + k for k in range(episodes)]
+    scores: dict[str, tuple[float, float]] = {}
+    for name in candidates:
+        results = run_episodes(env, make_policy(name), seeds)
+        clean = [r.completed and r.obstacle_contact_steps == 0 and r.robot_contact_steps == 0 for r in results]
+        scores[name] = (sum(clean) / len(results), sum(r.steps for r in results) / len(results))
+    best = min(candidates, key=lambda name: (-scores[name][0], scores[name][1]))
+    return best, scores
 
 
 class Demonstrator:

@@ -209,6 +209,8 @@ class MADDPG:
         """λ: the TD targets see r + (λ - 1) k3 r_c, the collision part rescaled (the trainer's contact constraint; 1: eq. 2 as stored)."""
         self.bc_q_filter = config.demo_bc_q_filter and config.demo_bc_q_filter_start == 0
         """The cloning term's Q-filter is on (the trainer turns it on at ``demo_bc_q_filter_start``)."""
+        self.bc_weight_factor = 1.0
+        """The cloning weight's current fraction of ``demo_bc_weight`` (the trainer's ``demo_bc_weight_decay``)."""
 
     def _state_columns(self, n_arcs: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Where the state's numbers sit in an observation row (weldcell.observations): arc j's welded flag and its welded-by-me-now flag."""
@@ -308,7 +310,7 @@ class MADDPG:
                 keep = keep * (self._first_q_with_own(b, expert) > q).to(q.dtype)
             scale = (q.abs() * acting).sum(dim=1) / count
         cloning = (torch.tanh(pre) - expert).pow(2).sum(dim=2)
-        return self.config.demo_bc_weight * scale * (cloning * keep).sum(dim=1) / count
+        return self.config.demo_bc_weight * self.bc_weight_factor * scale * (cloning * keep).sum(dim=1) / count
 
     def _first_q_with_own(self, b: Batch, own: torch.Tensor) -> torch.Tensor:
         """Q_i1(x, a_1..own_i..a_N) for every robot i -> (N, S): only a_i is replaced, by own (N, S, act_dim)."""

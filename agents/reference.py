@@ -53,6 +53,7 @@ class ReferenceLearner:
         self.target_critics = [[_mlp(learner.target_critics.net, row(h, i)) for h in range(heads)] for i in range(n)]
         self.contact_multiplier = learner.contact_multiplier
         self.bc_q_filter = learner.bc_q_filter
+        self.bc_weight_factor = learner.bc_weight_factor
 
     def target(self, i: int, b: Batch, target_noise: torch.Tensor | None = None) -> torch.Tensor:
         """y^j = r_i + γ (1 - terminated) min_h Q'_ih(x', a'_1..a'_N) for robot i's minibatch (line 12; γ^h for n-step rows)."""
@@ -93,7 +94,7 @@ class ReferenceLearner:
                     keep = keep * (self._first_q_with_own(i, b, b.expert[:, i]) > q).to(q.dtype)
                 scale = (q.abs() * acting).sum() / count
             cloning = ((torch.tanh(pre) - b.expert[:, i]) ** 2).sum(dim=1)
-            loss = loss + self.config.demo_bc_weight * scale * (cloning * keep).sum() / count
+            loss = loss + self.config.demo_bc_weight * self.bc_weight_factor * scale * (cloning * keep).sum() / count
         return loss
 
     def _first_q_with_own(self, i: int, b: Batch, own: torch.Tensor) -> torch.Tensor:

@@ -60,7 +60,7 @@ from agents.nstep import NStepWindow
 from agents.config import MIN_COMPLETION_RATE, RATE_TOLERANCE, TrainConfig, failed_rates
 from agents.maddpg import MADDPG, flushed_denormals, resolve_device, resolve_threads
 from agents.memory import available_memory_bytes, check_memory, estimate_memory  # noqa: F401  (re-exported)
-from agents.demonstrations import Demonstrator
+from agents.demonstrations import Demonstrator, fastest_policy
 from agents.noise import GaussianNoise
 from agents.policy import MADDPGPolicy
 from agents.run_folder import EVAL_FIELDS, SELECTION_FIELDS, RunFolder, RunLock, metrics_fields, task_options_dict  # noqa: F401  (RunLock re-exported)
@@ -241,7 +241,7 @@ class Trainer:
                 config.noise_std_start, config.noise_std_end, config.noise_decay_episodes, seed=seeds[1], correlation=config.noise_correlation
             )
             # The scripted policy of the first demo_episodes (agents.demonstrations); None without.
-            self.demonstrator = Demonstrator(self.env, config.demo_policy) if config.demo_episodes > 0 else None
+            self.demonstrator = Demonstrator(self.env, self._demo_policy()) if config.demo_episodes > 0 else None
             self._expert = np.zeros((self.num_envs, n, self.act_dim), np.float32)  # its last actions, before the noise
             self.episode = 0
             """Episodes completed."""
@@ -298,7 +298,7 @@ class Trainer:
         self._session_start = start_time
         interrupted = budget_reached = False
         if self.episode < cfg.demo_episodes:
-            self.log(f"demonstrations: episodes {self.episode + 1}-{cfg.demo_episodes} act with the {cfg.demo_policy} policy plus noise "
+            self.log(f"demonstrations: episodes {self.episode + 1}-{cfg.demo_episodes} act with the {self.demonstrator.name} policy plus noise "
                      "(--demo-episodes 0: none)")
         bar = tqdm(
             total=total,
@@ -320,6 +320,7 @@ class Trainer:
                 t_round, round_start = time.perf_counter(), self.episode
                 schedule = self._schedule_episode(total)  # read once: the noise and the learning rates agree
                 self.learner.set_lr_factor(lr_factor(cfg.lr_decay_start, schedule, total))
+                self.learner.bc_weight_factor = self.learner.lr_factor if cfg.demo_bc_weight_decay else 1.0
                 self.learner.bc_q_filter = cfg.demo_bc_q_filter and schedule >= cfg.demo_bc_q_filter_start
                 # 1-3: a round of episodes with exploration noise, stored, updating as transitions come in.
                 rows = self._collect_round(min(self.num_envs, total - self.episode), schedule)
@@ -368,6 +369,15 @@ class Trainer:
             buffer_restored=self.buffer_restored,
             budget_reached=budget_reached,
         )
+
+    def _demo_policy(self) -> str:
+        """``demo_policy``, with ``fastest`` resolved on the evaluation cell (agents.demonstrations.fastest_policy)."""
+        if self.config.demo_policy != "fastest":
+            return self.config.demo_policy
+        name, scores = fastest_policy(self.eval_env)
+        shown = ", ".join(f"{k} {rate * 100:.0f} % clean in {steps:.1f} steps" for k, (rate, steps) in scores.items())
+        self.log(f"demonstrations: --demo-policy fastest chose {name} on this cell ({shown})")
+        return name
 
     def _budget_spent(self, total: int) -> bool:
         """The run has episodes left but its training wall-clock has reached ``max_minutes`` (0: never)."""

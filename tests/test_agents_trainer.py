@@ -493,3 +493,47 @@ def test_the_cloning_filter_starts_at_its_episode(tmp_path, scene):
     assert Trainer(dataclasses.replace(config, demo_bc_q_filter_start=0), scene, TASK, tmp_path / "b", log=quiet).learner.bc_q_filter
     with pytest.raises(OptionError, match="--demo-bc-q-filter-start"):
         dataclasses.replace(TINY, demo_bc_q_filter_start=-1)
+
+
+def test_the_cloning_weight_falls_with_the_learning_rates(tmp_path, scene):
+    # demo_bc_weight_decay: λ_BC x the learning rates' factor (lr_decay_start 2 of 4: 1, 1, 2/2, 1/2).
+    config = dataclasses.replace(TINY, episodes=4, demo_episodes=1, demo_bc_weight=0.5, demo_bc_weight_decay=True, lr_decay_start=2,
+                                 eval_every_episodes=0)
+    trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
+    seen: list[tuple[float, float]] = []
+    collect = trainer._collect_round
+
+    def recording(count, schedule_episode=None):
+        seen.append((trainer.learner.bc_weight_factor, trainer.learner.lr_factor))
+        return collect(count, schedule_episode)
+
+    trainer._collect_round = recording
+    trainer.train(progress=False)
+    assert seen == [(1.0, 1.0), (1.0, 1.0), (1.0, 1.0), (0.5, 0.5)]
+    constant = Trainer(dataclasses.replace(config, demo_bc_weight_decay=False), scene, TASK, tmp_path / "c", log=quiet)
+    constant.train(progress=False)
+    assert constant.learner.bc_weight_factor == 1.0 and constant.learner.lr_factor == 0.5
+
+
+def test_the_fastest_demonstrator_is_the_cleaner_then_the_quicker(tmp_path, scene, monkeypatch):
+    import agents.demonstrations as demonstrations
+    from weldcell.rollout import EpisodeResult
+
+    fields = {f.name for f in dataclasses.fields(EpisodeResult)}
+
+    def fake(steps: int, contact: int):
+        values = {name: None for name in fields}
+        return EpisodeResult(**{**values, "steps": steps, "completed": True, "obstacle_contact_steps": contact, "robot_contact_steps": 0})
+
+    runs = {"planner": [fake(98, 0)] * 5, "greedy": [fake(90, 0)] * 5}
+    monkeypatch.setattr(demonstrations, "make_policy", lambda name: name)
+    monkeypatch.setattr(demonstrations, "run_episodes", lambda env, policy, seeds: runs[policy][: len(seeds)])
+    assert demonstrations.fastest_policy(None) == ("greedy", {"planner": (1.0, 98.0), "greedy": (1.0, 90.0)})
+    runs["greedy"] = [fake(90, 0)] * 4 + [fake(90, 3)]  # quicker, but one episode touched an obstacle
+    assert demonstrations.fastest_policy(None)[0] == "planner"
+    monkeypatch.undo()
+    # In a run: the choice is made on the evaluation cell, said once, and drives the demonstrations.
+    said: list[str] = []
+    trainer = Trainer(dataclasses.replace(TINY, episodes=1, demo_episodes=1, demo_policy="fastest"), scene, TASK, tmp_path / "run", log=said.append)
+    assert trainer.demonstrator.name == demonstrations.fastest_policy(trainer.eval_env)[0]
+    assert any(f"--demo-policy fastest chose {trainer.demonstrator.name}" in line for line in said)
