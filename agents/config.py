@@ -47,9 +47,9 @@ CRITIC_INPUTS = ("observations", "state")
 """What the centralised critics see beside the actions (``--critic-input``): the N observations side by side (the paper), or the cell's state once."""
 ARCHS = ("mlp", "entity")
 """Network architectures of ``--arch``: mlp, the paper's flat MLPs; entity, token encoders and an attention readout (agents.entity)."""
-DEMO_POLICIES = ("planner", "greedy", "fastest")
+DEMO_POLICIES = ("planner", "planner-full-speed", "greedy", "fastest")
 """Scripted policies that can demonstrate (TrainConfig.demo_policy); random shows nothing an untrained actor does not.
-``fastest`` is whichever of planner and greedy welds the cell sooner (agents.demonstrations.fastest_policy)."""
+``fastest`` is whichever of the others welds the cell sooner (agents.demonstrations.fastest_policy)."""
 
 
 # The issue's solved rule on a checkpoint's evaluation metrics (agents.study judges by it; the trainer's
@@ -164,7 +164,7 @@ class TrainConfig:
     demo_episodes: int = 0
     """Episodes at the start of training driven by the scripted policy demo_policy plus the episode's noise instead of the actors, their transitions stored like any other (agents/demonstrations.py); rounds of B cells: a round that starts before this episode is all demonstrations. 0: none (the paper)."""
     demo_policy: str = "planner"
-    """The scripted policy of the demo_episodes (weldcell.policies.make_policy): planner (the reference plan's tracker), greedy, or fastest: of those two, the one with the higher completion and then the shorter makespan over a few clean episodes of the cell, chosen when the run starts."""
+    """The scripted policy of the demo_episodes (weldcell.policies.make_policy): planner (the reference plan's tracker), planner-full-speed (its tracker on the whole bounds), greedy, or fastest: of those three, the one with the higher completion and then the shorter makespan over a few clean episodes of the cell, chosen when the run starts."""
     demo_bc_weight: float = 0.0
     """λ_BC: weight of a behaviour-cloning term in the actor loss on the demonstration rows, λ_BC mean|Q| (μ_i(o_i) - a_demo)², with demo_bc_q_filter kept only where the critic values the demonstrator's action above the actor's (Nair et al. 2018's Q-filter); 0 is off (agents/demonstrations.py)."""
     demo_bc_q_filter: bool = True

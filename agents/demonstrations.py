@@ -21,7 +21,16 @@ from weldcell.policies import make_policy
 from weldcell.rollout import PerCellPolicies, run_episodes
 
 
-FASTEST_CANDIDATES = ("planner", "greedy")
+def _planner_at_full_speed():
+    """The planner's tracker on eq. (1)'s whole speed and force bounds (its default keeps 15 % for corrections)."""
+    from weldcell.planning.tracking import PlannerPolicy, TrackingConfig
+
+    return PlannerPolicy(tracking=TrackingConfig(speed_scale=1.0))
+
+
+SCRIPTED = {"planner": lambda: make_policy("planner"), "planner-full-speed": _planner_at_full_speed, "greedy": lambda: make_policy("greedy")}
+"""The scripted policies a run can be demonstrated by, by name."""
+FASTEST_CANDIDATES = ("planner", "planner-full-speed", "greedy")
 """The scripted policies ``demo_policy = "fastest"`` chooses between."""
 FASTEST_EPISODES = 5
 """Episodes each candidate runs on the cell before the run starts."""
@@ -39,7 +48,7 @@ def fastest_policy(env, candidates: tuple[str, ...] = FASTEST_CANDIDATES, episod
     seeds = [FASTEST_SEED + k for k in range(episodes)]
     scores: dict[str, tuple[float, float]] = {}
     for name in candidates:
-        results = run_episodes(env, make_policy(name), seeds)
+        results = run_episodes(env, SCRIPTED[name](), seeds)
         clean = [r.completed and r.obstacle_contact_steps == 0 and r.robot_contact_steps == 0 for r in results]
         scores[name] = (sum(clean) / len(results), sum(r.steps for r in results) / len(results))
     best = min(candidates, key=lambda name: (-scores[name][0], scores[name][1]))
@@ -51,7 +60,7 @@ class Demonstrator:
 
     def __init__(self, env, policy: str) -> None:
         self.env, self.name = env, policy
-        self.cells = PerCellPolicies(make_policy(policy), env)
+        self.cells = PerCellPolicies(SCRIPTED[policy](), env)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Actions (B, N, 2) in [-1, 1] for every cell, from observations (B, N, obs_dim)."""

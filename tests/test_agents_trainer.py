@@ -525,10 +525,10 @@ def test_the_fastest_demonstrator_is_the_cleaner_then_the_quicker(tmp_path, scen
         values = {name: None for name in fields}
         return EpisodeResult(**{**values, "steps": steps, "completed": True, "obstacle_contact_steps": contact, "robot_contact_steps": 0})
 
-    runs = {"planner": [fake(98, 0)] * 5, "greedy": [fake(90, 0)] * 5}
-    monkeypatch.setattr(demonstrations, "make_policy", lambda name: name)
+    runs = {"planner": [fake(98, 0)] * 5, "planner-full-speed": [fake(96, 0)] * 5, "greedy": [fake(90, 0)] * 5}
+    monkeypatch.setattr(demonstrations, "SCRIPTED", {name: (lambda name=name: name) for name in runs})
     monkeypatch.setattr(demonstrations, "run_episodes", lambda env, policy, seeds: runs[policy][: len(seeds)])
-    assert demonstrations.fastest_policy(None) == ("greedy", {"planner": (1.0, 98.0), "greedy": (1.0, 90.0)})
+    assert demonstrations.fastest_policy(None) == ("greedy", {"planner": (1.0, 98.0), "planner-full-speed": (1.0, 96.0), "greedy": (1.0, 90.0)})
     runs["greedy"] = [fake(90, 0)] * 4 + [fake(90, 3)]  # quicker, but one episode touched an obstacle
     assert demonstrations.fastest_policy(None)[0] == "planner"
     monkeypatch.undo()
