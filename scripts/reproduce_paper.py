@@ -33,7 +33,8 @@ runs two at once, one thread each, 6.6-8.5 min a run on the AMD EPYC):
   under a training wall-clock budget of ``--layout-minutes`` (``--max-minutes``:
   a run still short of its episodes stops there, evaluated and saved, and its
   final checkpoint is the one judged): planner and greedy makespan, solved n/3,
-  time to solve. 15 runs of 6-10 min: about 1.3 h with ``--jobs 2``.
+  time to solve. 15 runs of 6-10 min: about 1.3 h with ``--jobs 2``. The largest cells run first;
+  ``--layout-cells gen5`` (names or ``genK`` prefixes) runs only those.
 - ``figures``: Fig. 1B (reward curves of the four weight sets), Fig. 2A / 2B
   (trajectories on each layout by the policy trained on it) and the
   paper-trained policy on ``paper_b``, from the runs that exist. Seconds.
