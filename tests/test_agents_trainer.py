@@ -530,6 +530,8 @@ def test_the_fastest_demonstrator_is_the_cleaner_then_the_quicker(tmp_path, scen
     monkeypatch.setattr(demonstrations, "run_episodes", lambda env, policy, seeds: runs[policy][: len(seeds)])
     assert demonstrations.fastest_policy(None) == ("greedy", {"planner": (1.0, 98.0), "planner-full-speed": (1.0, 96.0), "greedy": (1.0, 90.0)})
     runs["greedy"] = [fake(90, 0)] * 4 + [fake(90, 3)]  # quicker, but one episode touched an obstacle
+    assert demonstrations.fastest_policy(None)[0] == "planner-full-speed"  # the quickest of the clean ones
+    runs["planner-full-speed"] = [fake(96, 0)] * 3 + [fake(96, 2)] * 2
     assert demonstrations.fastest_policy(None)[0] == "planner"
     monkeypatch.undo()
     # In a run: the choice is made on the evaluation cell, said once, and drives the demonstrations.
