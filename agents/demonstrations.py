@@ -49,8 +49,7 @@ def fastest_policy(env, candidates: tuple[str, ...] = FASTEST_CANDIDATES, episod
     scores: dict[str, tuple[float, float]] = {}
     for name in candidates:
         results = run_episodes(env, SCRIPTED[name](), seeds)
-        clean = [r.completed and r.obstacle_contact_steps == 0 and r.robot_contact_steps == 0 for r in results]
-        scores[name] = (sum(clean) / len(results), sum(r.steps for r in results) / len(results))
+        scores[name] = (sum(r.clean_success for r in results) / len(results), sum(r.steps for r in results) / len(results))
     best = min(candidates, key=lambda name: (-scores[name][0], scores[name][1]))
     return best, scores
 

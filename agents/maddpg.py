@@ -209,8 +209,6 @@ class MADDPG:
         """λ: the TD targets see r + (λ - 1) k3 r_c, the collision part rescaled (the trainer's contact constraint; 1: eq. 2 as stored)."""
         self.bc_q_filter = config.demo_bc_q_filter and config.demo_bc_q_filter_start == 0
         """The cloning term's Q-filter is on (the trainer turns it on at ``demo_bc_q_filter_start``)."""
-        self.bc_weight_factor = 1.0
-        """The cloning weight's current fraction of ``demo_bc_weight`` (the trainer's ``demo_bc_weight_decay``)."""
 
     def _state_columns(self, n_arcs: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Where the state's numbers sit in an observation row (weldcell.observations): arc j's welded flag and its welded-by-me-now flag."""
@@ -221,6 +219,11 @@ class MADDPG:
     def policy_actors(self) -> Actors | EntityActors:
         """The actors a policy acts with: the Polyak average when ``policy_average_tau`` > 0, else the online ones."""
         return self.actors if self.average_actors is None else self.average_actors
+
+    @property
+    def bc_weight_factor(self) -> float:
+        """The cloning weight's current fraction of ``demo_bc_weight``: the learning rates' with ``demo_bc_weight_decay``, else 1."""
+        return self.lr_factor if self.config.demo_bc_weight_decay else 1.0
 
     def set_lr_factor(self, factor: float) -> None:
         """Scale both Adam learning rates to ``factor`` times the config's (the trainer's lr_decay_start schedule)."""

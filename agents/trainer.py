@@ -320,7 +320,6 @@ class Trainer:
                 t_round, round_start = time.perf_counter(), self.episode
                 schedule = self._schedule_episode(total)  # read once: the noise and the learning rates agree
                 self.learner.set_lr_factor(lr_factor(cfg.lr_decay_start, schedule, total))
-                self.learner.bc_weight_factor = self.learner.lr_factor if cfg.demo_bc_weight_decay else 1.0
                 self.learner.bc_q_filter = cfg.demo_bc_q_filter and schedule >= cfg.demo_bc_q_filter_start
                 # 1-3: a round of episodes with exploration noise, stored, updating as transitions come in.
                 rows = self._collect_round(min(self.num_envs, total - self.episode), schedule)

@@ -116,9 +116,9 @@ def test_cloning_pulls_only_demonstration_rows_the_critic_prefers():
     by_hand = 2.0 * (q_mu.abs() * acting).sum(dim=1) / count * (((torch.tanh(pre) - learner._own(b.expert)) ** 2).sum(dim=2) * passed).sum(dim=1) / count
     torch.testing.assert_close(extra, by_hand, rtol=1e-10, atol=1e-12)
     assert torch.all(extra >= 0) and torch.any(extra > 0)
-    learner.bc_weight_factor = 0.5  # demo_bc_weight_decay halfway down: half the cloning term
-    torch.testing.assert_close(learner.actor_losses(b) - plain.actor_losses(b), 0.5 * by_hand, rtol=1e-10, atol=1e-12)
-    learner.bc_weight_factor = 1.0
+    decaying = _learner(dataclasses.replace(config, demo_bc_weight_decay=True))  # the same weights (seed 0)
+    decaying.set_lr_factor(0.5)  # demo_bc_weight_decay halfway down: half the cloning term
+    torch.testing.assert_close(decaying.actor_losses(b) - plain.actor_losses(b), 0.5 * by_hand, rtol=1e-10, atol=1e-12)
     no_demo = Batch(**{**{f: getattr(b, f) for f in Batch.__dataclass_fields__}, "demo": torch.zeros_like(b.demo)})
     torch.testing.assert_close(learner.actor_losses(no_demo), plain.actor_losses(no_demo))
     # Without the filter every demonstration row a robot acted on is cloned, the rows the critic rejected too.
