@@ -409,8 +409,18 @@ FAST = dataclasses.replace(
 # seeds the judging never uses) before its policy becomes best.pt, and competes on all 100: on the 4-robot
 # generated cell a policy perfect on its 30 judged at 90 % obstacle-free, while the run's final was solved.
 # It costs about 1 s per confirmation (70 episodes side by side) and changes no training step.
+# Its first 40 episodes are demonstrations by the fastest scripted policy on the cell (demo_policy fastest:
+# planner, the planner's tracker at full speed or greedy, whichever welds every arc cleanly in fewer steps
+# over 5 episodes), and every actor step clones them on the demonstration rows (λ_BC 0.4, no Q-filter, as
+# TD3+BC): the planner's own plan is 8 steps slower than greedy on a 2-robot generated cell, and a cloned
+# actor ends only a few steps faster than its demonstrator; with the Q-filter, on from the start or from
+# episode 150, the 4-robot cell lost what it had learned once the critic dropped the rows (3 of 3 seeds).
+# With the welder margin in training (MATD3_TRAIN_TASK) the layouts part was solved in 15 of 15 runs
+# inside 10 min, the 4-robot cell first at 4.1-6.9 min, where 20 planner demonstrations without cloning
+# solved it in 2 of 3 (AMD EPYC, 2026-12-24; docs/results.md, "The demonstrator's speed").
 MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.0005, lr_decay_start=200,
-                            noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=20, eval_confirm_episodes=70)
+                            noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=40, demo_policy="fastest",
+                            demo_bc_weight=0.4, demo_bc_q_filter=False, eval_confirm_episodes=70)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
 """Named presets selectable with ``weldcell train --preset``."""
@@ -455,6 +465,11 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # the planner's (105.2, 104.9 steps against greedy's 104.7); shared, every final of 10 seeds welds the
     # planner's way (docs/results.md, "Demonstrations"; with MATD3's τ̄ 0.0005, above).
     "welding_reward_sharing": 1.0,
+    # r_c's robot term (eq. 5) for a free robot within 5 cm of a welder, not only at contact: a welder
+    # cannot steer round it. On the 4-robot generated cell 14 of a policy's 16 contact episodes in 30 were a
+    # free robot passing a welder 2.0-2.2 cm centre to centre (contact at 2.0), the start jitter deciding;
+    # docs/results.md, "What fails: a free robot passing a welder at the contact distance".
+    "welder_clearance_margin_m": 0.05,
 })
 
 TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": MATD3_TRAIN_TASK}
