@@ -25,7 +25,7 @@ runs two at once, one thread each, 6.6-8.5 min a run on the AMD EPYC):
   10 runs: about 55 min.
 - ``weights``: the four weight sets of eq. (2) x ``paper`` and ``paper_b`` (each
   trained on its own layout) x ``--weight-seeds 0-4``: solved best / final
-  n/5 and the mean metrics per (weights, layout). 40 runs: 2-3 h; 35 after the seeds part, whose judged
+  n/5 and the mean metrics per (weights, layout); ``--weight-cells weld_paper_b`` runs only those. 40 runs: 2-3 h; 35 after the seeds part, whose judged
   runs of seeds 0-4 are the default weights on ``paper`` (linked, not trained again, when their options match).
 - ``layouts``: 5 generated cells (2-4 robots, 4-8 arcs, 0-4 obstacles; their
   XML under ``--out/layouts/scenes/``) x ``--layout-seeds 0-2``, each trained with
@@ -392,6 +392,7 @@ def part_weights(args, refs: References) -> None:
     specs = [
         base_spec(args, refs, "weights", f"{weights}_{layout}", layout, weights, s, args.episodes)
         for weights in WEIGHT_PRESETS for layout in LAYOUTS for s in args.weight_seeds
+        if args.weight_cells is None or f"{weights}_{layout}" in args.weight_cells
     ]
     for spec in specs:
         link_seeds_run(args, refs, spec)
@@ -434,6 +435,19 @@ def layout_scenes(out: Path) -> list[tuple[str, Path, tuple[int, int, int, int]]
             load_scene(path)  # the written file passes the same check as any user scene
         scenes.append((name, path, (robots, arcs, obstacles, seed)))
     return scenes
+
+
+def parse_weight_cells(text: str | None) -> list[str] | None:
+    """``--weight-cells`` -> (weights, layout) cells of the weights part as ``WEIGHTS_LAYOUT`` names (None: all), each checked."""
+    if text is None:
+        return None
+    names = [f"{weights}_{layout}" for weights in WEIGHT_PRESETS for layout in LAYOUTS]
+    wanted = [w.strip() for w in text.split(",") if w.strip()]
+    unknown = [w for w in wanted if w not in names]
+    if not wanted or unknown:
+        raise ValueError(f"--weight-cells {text!r}: {'unknown ' + ', '.join(unknown) if unknown else 'empty'}; "
+                         f"give some of {', '.join(names)}")
+    return wanted
 
 
 def chosen_cell(name: str, wanted: list[str] | None) -> bool:
@@ -843,6 +857,8 @@ def main() -> int:
     parser.add_argument("--preset", default=DEFAULT_PRESET, choices=sorted(PRESETS), help=f"training preset (default: {DEFAULT_PRESET})")
     parser.add_argument("--seeds", default="0-9", help="seeds of the seeds part (default: 0-9)")
     parser.add_argument("--weight-seeds", default="0-4", help="seeds of each (weights, layout) of the weights part (default: 0-4)")
+    parser.add_argument("--weight-cells", default=None, metavar="WEIGHTS_LAYOUT,...",
+                        help="only these (weights, layout) cells of the weights part, e.g. weld_paper_b,distance_paper (default: all eight)")
     parser.add_argument("--layout-seeds", default="0-2", help="seeds of each generated layout (default: 0-2)")
     parser.add_argument("--layout-cells", default=None, metavar="NAME,...",
                         help="only these generated cells, by name or genK prefix, e.g. gen5 or gen1,gen5_4r8a4o (default: all five)")
@@ -870,6 +886,7 @@ def main() -> int:
         args.weight_seeds = parse_seeds(args.weight_seeds, "--weight-seeds")
         args.layout_seeds = parse_seeds(args.layout_seeds, "--layout-seeds")
         args.layout_cells = parse_cells(args.layout_cells)
+        args.weight_cells = parse_weight_cells(args.weight_cells)
     except ValueError as exc:
         parser.error(str(exc))
     try:

@@ -125,6 +125,18 @@ def test_the_weights_part_links_the_seeds_runs_it_shares(tmp_path):
     assert not module.link_seeds_run(args, refs, third) and not third.run_dir.exists()
 
 
+def test_weight_cells_are_checked_names():
+    import pytest
+
+    module = _module()
+    assert module.parse_weight_cells(None) is None
+    assert module.parse_weight_cells("weld_paper_b, distance_paper") == ["weld_paper_b", "distance_paper"]
+    with pytest.raises(ValueError, match="unknown weld_paper_c.*equal_paper"):
+        module.parse_weight_cells("weld_paper_c")
+    with pytest.raises(ValueError, match="empty"):
+        module.parse_weight_cells(",")
+
+
 def test_layout_cells_are_chosen_by_name_or_prefix():
     import pytest
 
