@@ -392,10 +392,10 @@ FAST = dataclasses.replace(
 # welding ahead (eq. 3) outweighs the same r_c; with r_c x 4 in training too (MATD3_TRAIN_TASK) the
 # best and final checkpoints were solved in 10 of 10 seeds (AMD EPYC, 2026-12-21; docs/results.md,
 # "A longer horizon with r_c x 4").
-# Its first 20 episodes act with the reference planner's tracker plus the episode's noise instead of the
-# actors (demonstrations, agents/demonstrations.py): the replay buffer holds from the start what welding
-# every arc without contact, the planner's way, looks like. 10 seeds on paper (AMD EPYC, two runs at once,
-# 2026-12-22): time to solve median 2.3 min, at most 3.3 (4.0 / 6.7 without); every best checkpoint
+# Its first episodes act with a scripted policy plus the episode's noise instead of the actors
+# (demonstrations, agents/demonstrations.py): the replay buffer holds from the start what welding every
+# arc without contact looks like. With 20 of the planner's tracker, 10 seeds on paper (AMD EPYC, two runs
+# at once, 2026-12-22): time to solve median 2.3 min, at most 3.3 (4.0 / 6.7 without); every best checkpoint
 # welds the planner's way (88.8-91.3 steps; without, 4 of 10 welded greedy's, 102.2-104.1) over 1.03-1.13x
 # the planner's path (1.01-1.54x); 2 finals drifted to greedy's way and miss it (105.2, 104.9 against
 # 104.7), so the final is solved in 8 of 10 (10 of 10 without). On the collision weight set (1,1,5), whose
@@ -417,7 +417,10 @@ FAST = dataclasses.replace(
 # episode 150, the 4-robot cell lost what it had learned once the critic dropped the rows (3 of 3 seeds).
 # With the welder margin in training (MATD3_TRAIN_TASK) the layouts part was solved in 15 of 15 runs
 # inside 10 min, the 4-robot cell first at 4.1-6.9 min, where 20 planner demonstrations without cloning
-# solved it in 2 of 3 (AMD EPYC, 2026-12-24; docs/results.md, "The demonstrator's speed").
+# solved it in 2 of 3 (AMD EPYC, 2026-12-24; docs/results.md, "The demonstrator's speed"). On paper, 10
+# seeds: best solved in 10, final in 9, time to solve median 1.6 min (3.0 before), paths 1.00-1.02x the
+# planner's; one seed dipped to 73 % after its first solved policy, where 20 planner demonstrations held
+# all 10 ("The fastest demonstrator as the preset").
 MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_tau=0.0005, lr_decay_start=200,
                             noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=40, demo_policy="fastest",
                             demo_bc_weight=0.4, demo_bc_q_filter=False, eval_confirm_episodes=70)
