@@ -21,14 +21,7 @@ from weldcell.policies import make_policy
 from weldcell.rollout import PerCellPolicies, run_episodes
 
 
-def _planner_at_full_speed():
-    """The planner's tracker on eq. (1)'s whole speed and force bounds (its default keeps 15 % for corrections)."""
-    from weldcell.planning.tracking import PlannerPolicy, TrackingConfig
-
-    return PlannerPolicy(tracking=TrackingConfig(speed_scale=1.0))
-
-
-SCRIPTED = {"planner": lambda: make_policy("planner"), "planner-full-speed": _planner_at_full_speed, "greedy": lambda: make_policy("greedy")}
+SCRIPTED = {name: (lambda name=name: make_policy(name)) for name in ("planner", "planner-full-speed", "greedy")}
 """The scripted policies a run can be demonstrated by, by name."""
 FASTEST_CANDIDATES = ("planner", "planner-full-speed", "greedy")
 """The scripted policies ``demo_policy = "fastest"`` chooses between."""

@@ -41,3 +41,15 @@ def test_random_policy_does_not_solve_it():
 def test_unknown_policy():
     with pytest.raises(OptionError, match="unknown policy"):
         make_policy("smart")
+
+
+@pytest.mark.parametrize("scene", ["paper", "paper_b"])
+def test_planner_at_full_speed_welds_sooner_than_the_planner(scene):
+    # The tracker without its 15 % force reserve (the demonstrator demo_policy fastest picks on paper):
+    # the same plan, every arc welded cleanly, in fewer steps.
+    full = make_policy("planner-full-speed")
+    assert full.tracking.speed_scale == 1.0 and make_policy("planner").tracking.speed_scale < 1.0
+    welded, makespan, obstacle_steps = run(scene, full, 0, start_jitter_m=0.05)
+    _, planner_makespan, _ = run(scene, make_policy("planner"), 0, start_jitter_m=0.05)
+    assert welded == 4 and obstacle_steps == 0
+    assert makespan < planner_makespan

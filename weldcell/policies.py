@@ -125,11 +125,12 @@ _REGISTRY: dict[str, str] = {
     "random": "weldcell.policies:RandomPolicy",
     "greedy": "weldcell.policies:GreedyPolicy",
     "planner": "weldcell.planning.tracking:PlannerPolicy",
+    "planner-full-speed": "weldcell.planning.tracking:FullSpeedPlannerPolicy",
 }
 
 
 def make_policy(name: str, seed: int | None = None) -> Policy:
-    """A scripted policy by name: random, greedy, planner."""
+    """A scripted policy by name: random, greedy, planner, planner-full-speed (the planner's tracker without its 15 % reserve)."""
     if name not in _REGISTRY:
         raise OptionError(f"--policy {name!r}: unknown policy; use one of {', '.join(_REGISTRY)} (or --checkpoint FILE)")
     module, cls_name = _REGISTRY[name].split(":")

@@ -30,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--policy",
         nargs="+",
         metavar="NAME",
-        help="scripted policies: greedy, random, planner; several (and --checkpoint) are compared side by side",
+        help="scripted policies: greedy, random, planner, planner-full-speed; several (and --checkpoint) are compared side by side",
     )
     parser.add_argument(
         "--no-ratios",
@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     from weldcell.evaluation import comparison_table, format_metrics
 
     if args.checkpoint is None and not args.policy:
-        raise OptionError("give --checkpoint C and/or --policy NAME [NAME ...] (greedy, random, planner)")
+        raise OptionError("give --checkpoint C and/or --policy NAME [NAME ...] (greedy, random, planner, planner-full-speed)")
     if args.episodes < 1:
         raise OptionError(f"--episodes {args.episodes}: evaluate at least 1 episode")
     if args.out is not None:  # before the rollouts, not after minutes of them

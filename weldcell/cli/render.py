@@ -7,7 +7,7 @@ from pathlib import Path
 
 from weldcell.errors import OptionError
 
-_POLICIES = ("greedy", "random", "planner")
+_POLICIES = ("greedy", "random", "planner", "planner-full-speed")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
