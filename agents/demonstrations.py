@@ -23,7 +23,7 @@ from weldcell.rollout import PerCellPolicies, run_episodes
 
 SCRIPTED = {name: (lambda name=name: make_policy(name)) for name in ("planner", "planner-full-speed", "greedy")}
 """The scripted policies a run can be demonstrated by, by name."""
-FASTEST_CANDIDATES = ("planner", "planner-full-speed", "greedy")
+FASTEST_CANDIDATES = tuple(SCRIPTED)
 """The scripted policies ``demo_policy = "fastest"`` chooses between."""
 FASTEST_EPISODES = 5
 """Episodes each candidate runs on the cell before the run starts."""

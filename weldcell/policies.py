@@ -127,10 +127,12 @@ _REGISTRY: dict[str, str] = {
     "planner": "weldcell.planning.tracking:PlannerPolicy",
     "planner-full-speed": "weldcell.planning.tracking:FullSpeedPlannerPolicy",
 }
+SCRIPTED_POLICIES: tuple[str, ...] = tuple(_REGISTRY)
+"""The names :func:`make_policy` takes, for the CLI's choices and messages."""
 
 
 def make_policy(name: str, seed: int | None = None) -> Policy:
-    """A scripted policy by name: random, greedy, planner, planner-full-speed (the planner's tracker without its 15 % reserve)."""
+    """A scripted policy by name, one of :data:`SCRIPTED_POLICIES` (planner-full-speed: the planner's tracker without its 15 % reserve)."""
     if name not in _REGISTRY:
         raise OptionError(f"--policy {name!r}: unknown policy; use one of {', '.join(_REGISTRY)} (or --checkpoint FILE)")
     module, cls_name = _REGISTRY[name].split(":")

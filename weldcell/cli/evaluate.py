@@ -17,6 +17,7 @@ from weldcell.cli.options import add_task_flags, check_output_file, seed_type, t
 from weldcell.errors import OptionError
 from weldcell.evaluation import RATIO_MAX_ARCS
 from weldcell.plotting import scene_stem
+from weldcell.policies import SCRIPTED_POLICIES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -30,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--policy",
         nargs="+",
         metavar="NAME",
-        help="scripted policies: greedy, random, planner, planner-full-speed; several (and --checkpoint) are compared side by side",
+        help=f"scripted policies: {', '.join(SCRIPTED_POLICIES)}; several (and --checkpoint) are compared side by side",
     )
     parser.add_argument(
         "--no-ratios",
@@ -132,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     from weldcell.evaluation import comparison_table, format_metrics
 
     if args.checkpoint is None and not args.policy:
-        raise OptionError("give --checkpoint C and/or --policy NAME [NAME ...] (greedy, random, planner, planner-full-speed)")
+        raise OptionError(f"give --checkpoint C and/or --policy NAME [NAME ...] ({', '.join(SCRIPTED_POLICIES)})")
     if args.episodes < 1:
         raise OptionError(f"--episodes {args.episodes}: evaluate at least 1 episode")
     if args.out is not None:  # before the rollouts, not after minutes of them

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from weldcell.cli.options import add_task_flags, task_options_from_args
 from weldcell.errors import OptionError
+from weldcell.policies import SCRIPTED_POLICIES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -30,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     traj = kinds.add_parser("trajectories", help="robot paths over arcs and obstacles, one PNG per layout (Fig. 2)")
     which = traj.add_mutually_exclusive_group(required=True)
     which.add_argument("--checkpoint", type=Path, metavar="C", help="a .pt checkpoint or a run folder")
-    which.add_argument("--policy", metavar="NAME", help="a scripted policy instead: greedy, random, planner, planner-full-speed")
+    which.add_argument("--policy", metavar="NAME", help=f"a scripted policy instead: {', '.join(SCRIPTED_POLICIES)}")
     traj.add_argument("--scene", action="append", default=None, help="a layout; repeat for several (default: the checkpoint's)")
     traj.add_argument("--seed", type=int, default=0, help="reset seed of the episode (default: 0)")
     traj.add_argument("--device", default="auto", help="torch device for a checkpoint (default: auto)")

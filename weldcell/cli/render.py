@@ -6,8 +6,7 @@ import argparse
 from pathlib import Path
 
 from weldcell.errors import OptionError
-
-_POLICIES = ("greedy", "random", "planner", "planner-full-speed")
+from weldcell.policies import SCRIPTED_POLICIES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -26,7 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--scene", default=None, help="bundled scene name or MJCF path (default: the checkpoint's, else paper)")
     parser.add_argument(
         "--policy",
-        choices=_POLICIES,
+        choices=SCRIPTED_POLICIES,
         default=None,
         help="scripted policy (default: greedy; not with --checkpoint)",
     )
