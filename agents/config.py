@@ -47,9 +47,12 @@ CRITIC_INPUTS = ("observations", "state")
 """What the centralised critics see beside the actions (``--critic-input``): the N observations side by side (the paper), or the cell's state once."""
 ARCHS = ("mlp", "entity")
 """Network architectures of ``--arch``: mlp, the paper's flat MLPs; entity, token encoders and an attention readout (agents.entity)."""
-DEMO_POLICIES = ("planner", "planner-full-speed", "greedy", "fastest")
-"""Scripted policies that can demonstrate (TrainConfig.demo_policy); random shows nothing an untrained actor does not.
-``fastest`` is whichever of the others welds the cell sooner (agents.demonstrations.fastest_policy)."""
+DEMONSTRATORS: tuple[str, ...] = ("planner", "planner-full-speed", "greedy")
+"""The scripted policies of weldcell (weldcell.policies) that can demonstrate, in the order ``fastest`` prefers
+on a tie; random shows nothing an untrained actor does not."""
+DEMO_POLICIES: tuple[str, ...] = (*DEMONSTRATORS, "fastest")
+"""Values of TrainConfig.demo_policy: a demonstrator, or ``fastest``, whichever of them welds the cell
+sooner (agents.demonstrations.fastest_policy)."""
 
 
 # The issue's solved rule on a checkpoint's evaluation metrics (agents.study judges by it; the trainer's

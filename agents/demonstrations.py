@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.config import DEMONSTRATORS
 from weldcell.errors import OptionError
 from weldcell.policies import make_policy
 from weldcell.rollout import PerCellPolicies, run_episodes
 
 
-SCRIPTED = {name: (lambda name=name: make_policy(name)) for name in ("planner", "planner-full-speed", "greedy")}
+SCRIPTED = {name: (lambda name=name: make_policy(name)) for name in DEMONSTRATORS}
 """The scripted policies a run can be demonstrated by, by name."""
 FASTEST_CANDIDATES = tuple(SCRIPTED)
 """The scripted policies ``demo_policy = "fastest"`` chooses between."""

@@ -533,7 +533,13 @@ def test_the_fastest_demonstrator_is_the_cleaner_then_the_quicker(tmp_path, scen
     assert demonstrations.fastest_policy(None)[0] == "planner-full-speed"  # the quickest of the clean ones
     runs["planner-full-speed"] = [fake(96, 0)] * 3 + [fake(96, 2)] * 2
     assert demonstrations.fastest_policy(None)[0] == "planner"
+    runs["planner-full-speed"] = runs["planner"]  # a tie goes to the first of DEMONSTRATORS
+    assert demonstrations.fastest_policy(None)[0] == "planner"
     monkeypatch.undo()
+    # Every demonstrator is a scripted policy of weldcell, by its registered name.
+    from agents.config import DEMONSTRATORS
+    from weldcell.policies import SCRIPTED_POLICIES
+    assert set(DEMONSTRATORS) <= set(SCRIPTED_POLICIES) and tuple(demonstrations.SCRIPTED) == DEMONSTRATORS
     # In a run: the choice is made on the evaluation cell, said once, and drives the demonstrations.
     said: list[str] = []
     trainer = Trainer(dataclasses.replace(TINY, episodes=1, demo_episodes=1, demo_policy="fastest"), scene, TASK, tmp_path / "run", log=said.append)
