@@ -142,12 +142,12 @@ def test_the_preset_shapes_only_the_training_task_and_an_explicit_flag_wins(tmp_
     config = json.loads((run / "config.json").read_text())
     assert config["preset"] == DEFAULT_PRESET and config["task"]["clearance_margin_m"] == 0.0
     assert {k: config["train_task"][k] for k in TRAIN_TASK_OVERRIDES[DEFAULT_PRESET]} == dict(TRAIN_TASK_OVERRIDES[DEFAULT_PRESET])
-    assert config["train_task"]["clearance_margin_m"] == 0.03
+    assert config["train_task"]["clearance_margin_m"] == 0.05  # matd3's, over FAST's 0.03
     run = tmp_path / "explicit"
     flags = ("--task-clearance-margin-m", "0", "--task-start-jitter-m", "0.02", "--no-task-keep-off-seams")
     assert cli(capsys, "train", "--scene", str(scene), "--episodes", "1", "--out", str(run), *flags, *TINY)[0] == 0
     config = json.loads((run / "config.json").read_text())
-    assert config["train_task"]["clearance_margin_m"] == 0.0  # the user's explicit 0 wins over the preset's 0.03
+    assert config["train_task"]["clearance_margin_m"] == 0.0  # the user's explicit 0 wins over the preset's 0.05
     assert config["train_task"]["keep_off_seams"] is False  # and an explicit --no-... over the preset's True
     assert config["task"]["start_jitter_m"] == config["train_task"]["start_jitter_m"] == 0.02
     # A run folder from before train_task resumes on its task (no training-only options were recorded).
