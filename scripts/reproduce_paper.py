@@ -738,8 +738,8 @@ def section_layouts(out: Path, refs: References) -> list[str]:
            "(its final checkpoint is the one there); the train column marks the runs the budget stopped (\"stopped\") and "
            "any run trained without the stop that went past the budget (\"over\")." if budget else ""),
         "",
-        "| layout | robots / arcs / obstacles | seeds | episodes | train (min) | planner makespan | greedy makespan | solved | best solved | final solved | time to solve (min) |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| layout | robots / arcs / obstacles | seeds | episodes | train (min) | planner makespan | greedy makespan | solved | best solved | final solved | time to solve (min) | min success after |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for robots, arcs, obstacles, gen_seed in GENERATED:
         name = layout_name(robots, arcs, obstacles, gen_seed)
@@ -756,8 +756,10 @@ def section_layouts(out: Path, refs: References) -> list[str]:
             f"{sum(r['trace']['time_to_solve_s'] is not None for r in group)}/{n}",
             f"{sum(r['best']['solved'] for r in group)}/{n}", f"{sum(r['final']['solved'] for r in group)}/{n}",
             " / ".join(minutes(r["trace"]["time_to_solve_s"]) for r in group),
+            " / ".join(pct(r["trace"]["min_success_after"]) for r in group),  # per seed: did the run hold once solved?
         ]))
-    return lines + ["", f"The cells' files are under `{shown(out / 'layouts' / 'scenes')}`; \"solved\": some judged policy of the run.", ""]
+    return lines + ["", f"The cells' files are under `{shown(out / 'layouts' / 'scenes')}`; \"solved\": some judged policy of the run; "
+                    "*min success after*: the lowest success rate of the policies judged after its first solved one.", ""]
 
 
 def section_figures(out: Path, docs: Path) -> list[str]:

@@ -57,9 +57,9 @@ def test_a_variant_study_names_its_flags_in_its_session_line(tmp_path):
     (tmp_path / "seeds" / "part.json").write_text(json.dumps({"sessions": [
         {"date": "2026-12-21T15:00", "wall_s": 600.0, "jobs": 2, "machine": "AMD EPYC, 2 cores"}]}))
     run = {"run": "seeds/equal_paper_seed0", "train_wall_s": 300.0, "judge_wall_s": 60.0,
-           "train_overrides": {"lr_decay_start": 150}, "train_task": {"collision_penalty_scale": 3, "clearance_margin_m": 0.05}}
+           "train_overrides": {"lr_decay_start": 150}, "train_task": {"collision_penalty_scale": 3, "clearance_margin_m": 0.08}}
     line = module.session_line(tmp_path, "seeds", [run])
-    assert "Over the preset: `--set lr_decay_start=150 --train-task clearance_margin_m=0.05 --train-task collision_penalty_scale=3`." in line
+    assert "Over the preset: `--set lr_decay_start=150 --train-task clearance_margin_m=0.08 --train-task collision_penalty_scale=3`." in line
     plain = module.session_line(tmp_path, "seeds", [{**run, "train_overrides": {}, "train_task": {}}])
     assert "Over the preset" not in plain
     # Flags that give the preset's own values (a variant later made the preset) are not a variant.
@@ -147,3 +147,22 @@ def test_layout_cells_are_chosen_by_name_or_prefix():
     assert not module.chosen_cell("gen2_2r5a2o", ["gen1", "gen5_4r8a4o"]) and module.chosen_cell("gen2_2r5a2o", None)
     with pytest.raises(ValueError, match="unknown gen9.*gen1_2r4a0o"):
         module.parse_cells("gen1,gen9")
+
+
+def test_the_layouts_table_shows_whether_each_run_held_once_solved(tmp_path, monkeypatch):
+    """A run that collapsed after its first solved policy must not read as one that held (min success after, per seed)."""
+    module = _module()
+    judged = {"solved": True, "metrics": {}}
+    runs = [{"name": module.layout_name(2, 4, 0, 1), "scene": "gen1.xml", "seed": seed, "episodes": 400, "config_episodes": 400,
+             "train_overrides": {}, "train_wall_s": 240.0, "best": judged, "final": judged,
+             "trace": {"time_to_solve_s": 60.0 * (seed + 1), "min_success_after": after}}
+            for seed, after in ((0, 1.0), (1, 0.0))]
+    monkeypatch.setattr(module, "judged_runs", lambda out, part: runs)
+    monkeypatch.setattr(module, "session_line", lambda out, part, runs: "Ran here.")
+    refs = module.References(tmp_path)
+    monkeypatch.setattr(refs, "find", lambda scene, weights: {"planner": {"makespan_steps_mean": 98.0}, "greedy": {"makespan_steps_mean": 90.1}})
+    lines = module.section_layouts(tmp_path, refs)
+    header = next(line for line in lines if line.startswith("| layout |"))
+    row = next(line for line in lines if line.startswith("| `gen1_2r4a0o`"))
+    assert header.rstrip(" |").endswith("min success after")
+    assert row.split("|")[-2].strip() == "100 % / 0 %" and "| 1.0 / 2.0 |" in row
