@@ -480,7 +480,7 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     # ends, and a robot at 1 m/s moves 10 cm in one, so 3 cm let two free robots crossing before the first
     # weld graze each other on paper (seed 9 dipped to 73 % success after its first solved policy, seed 3's
     # final touched in 7 %). With 5 cm, 10 seeds on paper (AMD EPYC, 2026-12-24, night): best and final
-    # solved in 10 of 10, every seed held >= 96 %, time to solve median 1.35 min, at most 2.1
+    # solved in 10 of 10, every seed held >= 96 %, time to solve median 1.3 min, at most 2.1
     # (docs/results.md, "A 5 cm training margin").
     "clearance_margin_m": 0.05,
 })
