@@ -691,8 +691,8 @@ def section_weights(out: Path, refs: References) -> list[str]:
     lines = head + [
         session_line(out, "weights", runs) + " Means over the seeds of the best checkpoints.",
         "",
-        "| weights (k1,k2,k3) | layout | seeds | solved best | solved final | completion | obstacle-free | robot contact | makespan | path (m) | path / planner |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| weights (k1,k2,k3) | layout | seeds | solved best | solved final | held >= 90 % | completion | obstacle-free | robot contact | makespan | path (m) | path / planner |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for weights, k in WEIGHT_PRESETS.items():
         for layout in LAYOUTS:
@@ -705,6 +705,7 @@ def section_weights(out: Path, refs: References) -> list[str]:
             lines.append(row([
                 f"{weights} ({','.join(f'{x:g}' for x in k)})", layout, ",".join(str(r["seed"]) for r in group),
                 f"{sum(r['best']['solved'] for r in group)}/{len(group)}", f"{sum(r['final']['solved'] for r in group)}/{len(group)}",
+                f"{sum(bool(r['trace']['stable']) for r in group)}/{len(group)}",  # solved, then >= 90 % success after
                 *[pct(mean([r["best"]["metrics"][key] for r in group])) for key in ("completion_rate", "obstacle_free_rate", "robot_collision_rate")],
                 fmt(mean([r["best"]["metrics"]["makespan_steps_mean"] for r in group])), fmt(path, 2),
                 fmt(None if not planner_path or path is None else path / planner_path, 2),
@@ -714,7 +715,7 @@ def section_weights(out: Path, refs: References) -> list[str]:
         if ref:
             for name in ("greedy", "planner"):
                 m = ref[name]
-                lines.append(row([name, layout, "", "", "", *metric_cells(m, ref["planner"]["path_length_m_total"])]))
+                lines.append(row([name, layout, "", "", "", "", *metric_cells(m, ref["planner"]["path_length_m_total"])]))
     return lines + [""]
 
 

@@ -166,3 +166,20 @@ def test_the_layouts_table_shows_whether_each_run_held_once_solved(tmp_path, mon
     row = next(line for line in lines if line.startswith("| `gen1_2r4a0o`"))
     assert header.rstrip(" |").endswith("min success after")
     assert row.split("|")[-2].strip() == "100 % / 0 %" and "| 1.0 / 2.0 |" in row
+
+
+def test_the_weights_table_counts_the_runs_that_held_once_solved(tmp_path, monkeypatch):
+    module = _module()
+    metrics = {"completion_rate": 1.0, "obstacle_free_rate": 1.0, "robot_collision_rate": 0.0, "makespan_steps_mean": 90.0,
+               "path_length_m_total": 5.0}
+    judged = {"solved": True, "metrics": metrics}
+    runs = [{"weights": "equal", "scene": "paper", "seed": seed, "best": judged, "final": judged, "trace": {"stable": stable}}
+            for seed, stable in ((0, True), (1, False), (2, None))]  # held; collapsed once solved; never solved
+    monkeypatch.setattr(module, "judged_runs", lambda out, part: runs)
+    monkeypatch.setattr(module, "session_line", lambda out, part, runs: "Ran here.")
+    lines = module.section_weights(tmp_path, module.References(tmp_path))
+    header = next(line for line in lines if line.startswith("| weights"))
+    row = next(line for line in lines if line.startswith("| equal (1,1,1) | paper |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert [c.strip() for c in header.strip("|").split("|")][3:6] == ["solved best", "solved final", "held >= 90 %"]
+    assert cells[3:6] == ["3/3", "3/3", "1/3"] and len(cells) == len(header.strip("|").split("|"))
