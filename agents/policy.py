@@ -20,14 +20,20 @@ import torch
 
 from agents.checkpoint import load_checkpoint
 from agents.config import TrainConfig
-from agents.entity import EntityActors
+from agents.entity import EntityActors, Layout
 from agents.maddpg import build_actors, resolve_device
 from agents.networks import Actors
 from weldcell.errors import CheckpointError
+from weldcell.observations import observation_size
 
 
 class MADDPGPolicy:
-    """μ_i(o_i) for every robot, deterministic; robots are matched by their order in the scene."""
+    """μ_i(o_i) for every robot, deterministic; robots are matched by their order in the scene.
+
+    Fixed-slot actors (``arch`` mlp, the paper's) fit only a cell of the training size. Entity actors
+    (``arch`` entity) have no weight that depends on the numbers of robots, arcs or obstacles, so
+    :meth:`reset` reads them from each cell and the same checkpoint acts on any n >= 2, m >= 1, k >= 0.
+    """
 
     name = "maddpg"
 
@@ -40,20 +46,33 @@ class MADDPGPolicy:
         """Where the actors came from (a checkpoint path), for messages."""
         self._order: list[str] = list(agent_names)
 
+    @property
+    def size_free(self) -> bool:
+        """True for entity actors: the policy acts on cells of any size."""
+        return isinstance(self.actors, EntityActors)
+
     def reset(self, env: Any) -> None:
-        """Check that ``env`` has as many robots, with the same observation size, as the policy."""
+        """Fit the policy to ``env``'s cell: entity actors read its size, fixed-slot ones check it is the training size."""
         agents = list(env.possible_agents)
+        if self.size_free:
+            scene = env.scene
+            self.actors.layout = Layout(len(scene.robots), len(scene.arcs), len(scene.obstacles))
+            self.obs_dim = observation_size(len(scene.robots), len(scene.arcs), len(scene.obstacles))
+            self._order = agents
+            return
         if len(agents) != len(self.agent_names):
             raise CheckpointError(
                 f"{self.source or 'policy'}: trained for {len(self.agent_names)} robots, the scene has {len(agents)}; "
-                "evaluate it on a scene with the same number of robots"
+                "evaluate it on a scene with the same number of robots, or train with --arch entity for a policy "
+                "that acts on cells of any size"
             )
         for name in agents:
             dim = int(np.prod(env.observation_space(name).shape))
             if dim != self.obs_dim:
                 raise CheckpointError(
                     f"{self.source or 'policy'}: trained on observations of size {self.obs_dim}, robot {name} "
-                    f"here has {dim} (another number of arcs, robots or obstacles); use a scene like the training one"
+                    f"here has {dim} (another number of arcs, robots or obstacles); use a scene like the training one, "
+                    "or train with --arch entity for a policy that acts on cells of any size"
                 )
         self._order = agents
 

@@ -154,3 +154,93 @@ def test_entity_options_are_checked():
         dataclasses.replace(FAST, arch="entity", critic_input="state")
     with pytest.raises(ValueError, match="n_arcs"):
         MADDPG(2, 6 + 7 + 6, 2, ENTITY)
+
+
+# --- one checkpoint for cells of any size (issue 11, step 1) ---
+
+def _entity_policy(n_robots: int = 3, n_arcs: int = 4, n_obstacles: int = 2, seed: int = 0):
+    """The deterministic policy of an untrained entity learner of that size, through a checkpoint payload."""
+    from agents.policy import policy_from_payload
+
+    torch.manual_seed(seed)
+    d = 6 + 7 * n_arcs + 6 * (n_robots - 1) + 4 * n_obstacles
+    learner = MADDPG(n_robots, d, 2, ENTITY, n_arcs=n_arcs)
+    payload = {"config": ENTITY.to_dict(), "obs_dim": d, "act_dim": 2, "n_arcs": n_arcs,
+               "agents": [f"robot_{i}" for i in range(n_robots)], "learner": {"actors": learner.actors.state_dict()}}
+    return policy_from_payload(payload, "cpu", "entity.pt")
+
+
+@pytest.mark.parametrize("scene", ["random:2,3,1", "random:5,6,2"])
+def test_an_entity_checkpoint_of_3_robots_acts_on_cells_of_another_size(scene):
+    from weldcell.evaluation import evaluate
+
+    policy = _entity_policy()  # 3 robots, 4 arcs, 2 obstacles: `paper`'s size
+    result = evaluate(weldcell.vector_env(scene, num_envs=2, autoreset_mode="disabled", seed=0, time_limit_steps=20), policy, episodes=2)
+    n = int(scene.split(":")[1].split(",")[0])
+    assert policy.actors.layout.n_robots == n and result.metrics["episodes"] == 2
+    env = weldcell.parallel_env(scene, time_limit_steps=5)
+    obs, _ = env.reset(seed=1)
+    policy.reset(env)
+    actions = policy.act(obs)
+    assert sorted(actions) == sorted(env.possible_agents) and all(a.shape == (2,) and np.all(np.abs(a) <= 1) for a in actions.values())
+
+
+def test_a_fixed_slot_checkpoint_refuses_another_size_and_names_the_entity_arch():
+    from agents.policy import policy_from_payload
+    from weldcell.errors import CheckpointError
+
+    config = dataclasses.replace(FAST, actor_hidden=(8,), critic_hidden=(8,))
+    learner = MADDPG(3, 6 + 28 + 12 + 8, 2, config, n_arcs=4)
+    payload = {"config": config.to_dict(), "obs_dim": 54, "act_dim": 2, "n_arcs": 4,
+               "agents": ["robot_0", "robot_1", "robot_2"], "learner": {"actors": learner.actors.state_dict()}}
+    policy = policy_from_payload(payload, "cpu", "mlp.pt")
+    with pytest.raises(CheckpointError, match="mlp.pt: trained for 3 robots, the scene has 2.*--arch entity"):
+        policy.reset(weldcell.parallel_env("random:2,3,1"))
+
+
+def _permuted_paper(tmp_path, robots: list[int], arcs: list[int], obstacles: list[int]):
+    """`paper` written with its robot bodies, arc site pairs and obstacle geoms in another file order."""
+    import re
+    import shutil
+
+    from weldcell.scene import resolve_scene
+
+    source = resolve_scene("paper")
+    text = source.read_text()
+    shutil.copytree(source.parent / "common", tmp_path / "common", dirs_exist_ok=True)
+    bodies = re.findall(r"    <body name=\"robot_\d\".*?</body>\n", text, flags=re.S)
+    sites = re.findall(r"    <site name=\"arc_\d_start\".*?\n    <site name=\"arc_\d_end\".*?\n", text)
+    geoms = re.findall(r"    <geom name=\"obstacle_\d\".*?\n", text)
+    assert (len(bodies), len(sites), len(geoms)) == (3, 4, 2)
+    for blocks, order in ((bodies, robots), (sites, arcs), (geoms, obstacles)):
+        assert "".join(blocks) in text, "the blocks of one kind are contiguous in paper.xml"
+        text = text.replace("".join(blocks), "".join(blocks[i] for i in order))
+    path = tmp_path / "permuted.xml"
+    path.write_text(text)
+    return path
+
+
+def test_permuting_robots_arcs_and_obstacles_in_the_xml_permutes_the_entity_actions(tmp_path):
+    robots = [2, 0, 1]  # robot k of the permuted file is robot robots[k] of paper
+    path = _permuted_paper(tmp_path, robots, arcs=[3, 1, 0, 2], obstacles=[1, 0])
+    policy = _entity_policy(seed=4)
+    envs = [weldcell.parallel_env(scene, start_jitter_m=0.0, time_limit_steps=40) for scene in ("paper", str(path))]
+    obs = [env.reset(seed=0)[0] for env in envs]
+    names = [env.possible_agents for env in envs]
+    assert [r.name for r in envs[1].scene.robots] == [names[0][i] for i in robots]  # the names move with their bodies
+    moved = 0.0
+    for _ in range(30):
+        acts = []
+        for env, o in zip(envs, obs):
+            policy.reset(env)
+            acts.append(policy.act(o))
+        for name in names[0]:  # the same robot (by name, so by body) gets the same force in either file
+            np.testing.assert_allclose(acts[1][name], acts[0][name], atol=1e-5)
+        moved = max(moved, float(np.abs(acts[0][names[0][0]]).max()))
+        obs = [env.step(a)[0] for env, a in zip(envs, acts)]
+        if not envs[0].agents:
+            break
+    assert moved > 0.05, "the actors should drive the robots"
+    positions = [{r.name: p for r, p in zip(env.scene.robots, env.task.snapshot().positions)} for env in envs]
+    for name in names[0]:
+        np.testing.assert_allclose(positions[1][name], positions[0][name], atol=1e-5)
