@@ -266,3 +266,18 @@ def test_the_preset_help_names_each_training_only_option_as_its_flag():
     assert _task_flag("clearance_margin_m", 0.03) == "--task-clearance-margin-m 0.03"
     assert _task_flag("keep_off_seams", True) == "--task-keep-off-seams"  # a bool is a switch, not "1"
     assert _task_flag("keep_off_seams", False) == "--no-task-keep-off-seams"
+
+
+def test_evaluate_over_a_range_of_sizes_reports_each_size_on_the_held_out_layouts(tmp_path, capsys):
+    out_json = tmp_path / "sizes.json"
+    code, out, err = cli(capsys, "evaluate", "--policy", "greedy", "--scene", "random:2-3,3,0", "--layout-seeds", "10-13",
+                         "--out", str(out_json), "--no-progress", "--no-ratios", "--task-time-limit-steps", "60")
+    assert code == 0, err
+    rows = json.loads(out_json.read_text())
+    assert [r["policy"] for r in rows] == ["greedy on random:2,3,0", "greedy on random:3,3,0"]
+    assert all(r["metrics"]["episodes"] == 4 for r in rows)  # one episode per layout seed, per size
+    assert "greedy on random:3,3,0" in out
+    # Seeds outside the held-out split are allowed, with a note that training draws from there.
+    code, _, err = cli(capsys, "evaluate", "--policy", "greedy", "--scene", "random:2,2,0", "--layout-seeds", "2000000",
+                       "--out", str(tmp_path / "one.json"), "--no-progress", "--no-ratios", "--task-time-limit-steps", "10")
+    assert code == 0 and "outside the held-out split" in err

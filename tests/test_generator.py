@@ -83,3 +83,49 @@ def test_counts_that_cannot_fit_are_refused_at_once():
 
     with pytest.raises(OptionError, match=r"need 177% of the workspace.*use fewer arcs"):
         generate_scene(60, 200, 4, seed=0)
+
+
+def test_a_range_of_sizes_lists_every_valid_cell_and_is_refused_by_an_env():
+    import weldcell
+    from weldcell.generator import parse_layout_range
+
+    layouts = parse_layout_range("random:2-3, 2-4, 0-1")
+    # m >= n: 3 robots take 3 or 4 arcs; 2 robots 2, 3 or 4; each with 0 or 1 obstacle.
+    assert layouts.sizes == [(2, 2, 0), (2, 2, 1), (2, 3, 0), (2, 3, 1), (2, 4, 0), (2, 4, 1),
+                             (3, 3, 0), (3, 3, 1), (3, 4, 0), (3, 4, 1)]
+    assert layouts.largest == (3, 4, 1) and layouts.fixed is None and layouts.spec() == "random:2-3,2-4,0-1"
+    assert parse_layout_range("random:3,4,2").fixed == (3, 4, 2) and parse_layout_range("random:3,4,2").spec() == "random:3,4,2"
+    with pytest.raises(OptionError, match="runs backwards"):
+        parse_layout_range("random:4-2,4,0")
+    with pytest.raises(OptionError, match="at least 2 robots"):
+        parse_layout_range("random:1-3,4,0")
+    with pytest.raises(OptionError, match="need .* of the workspace"):
+        parse_layout_range("random:2-4,4-200,0")
+    with pytest.raises(OptionError, match=r"a range of sizes is a training distribution.*--arch entity.*random:N,M,K"):
+        weldcell.vector_env("random:2-4,2-8,0-4")
+
+
+def test_layouts_train_on_their_seeds_and_evaluate_on_the_held_out_ones():
+    import weldcell
+    from weldcell.generator import TEST_LAYOUT_SEEDS, TRAIN_LAYOUT_SEEDS, random_scene
+
+    assert TEST_LAYOUT_SEEDS.stop <= TRAIN_LAYOUT_SEEDS.start  # disjoint splits
+    env = weldcell.vector_env("random:2,3,1", num_envs=2, autoreset_mode="disabled", seed=0)
+    # The seeds a training reset draws: each cell's stream gives one from TRAIN_LAYOUT_SEEDS.
+    for b in range(2):
+        env.cells.rngs[b].seed(7 + b)
+    expected = [np.random.RandomState(7 + b).randint(TRAIN_LAYOUT_SEEDS.start, TRAIN_LAYOUT_SEEDS.stop) for b in range(2)]
+    env.reset()
+    for b, seed in enumerate(expected):
+        assert seed in TRAIN_LAYOUT_SEEDS
+        np.testing.assert_array_equal(env.cells.arc_starts[b], [a.start for a in random_scene(2, 3, 1, seed=int(seed)).arcs])
+    # Explicit layout seeds (the held-out split) give exactly the generator's layouts, whatever the reset seed.
+    env.reset(seed=[1, 2], options={"layout_seeds": [10, 11]})
+    for b, seed in enumerate((10, 11)):
+        scene = random_scene(2, 3, 1, seed=seed)
+        np.testing.assert_array_equal(env.cells.arc_starts[b], [a.start for a in scene.arcs])
+        np.testing.assert_array_equal(env.cells.obstacle_centers[b], [o.center for o in scene.obstacles])
+    with pytest.raises(OptionError, match="one per cell reset"):
+        env.reset(options={"layout_seeds": [10]})
+    with pytest.raises(OptionError, match="layout seeds are for random: scenes"):
+        weldcell.vector_env("paper", num_envs=1).reset(options={"layout_seeds": [3]})

@@ -43,13 +43,14 @@ from weldcell.snapshot import CellSnapshot, read_only
 
 def first_scene(scene: str | Path | Scene, seed=None) -> tuple[Scene, tuple[int, int, int] | None]:
     """The scene to build the model from, and (n, m, k) when every episode draws a generated layout."""
-    from weldcell.generator import parse_random_scene, random_scene
+    from weldcell.generator import TRAIN_LAYOUT_SEEDS, parse_random_scene, random_scene
 
     layout = parse_random_scene(scene) if isinstance(scene, str) else None
     if layout is not None:
         # This first layout only fixes the model's structure (n, m, k); every reset draws its own.
         seed = None if isinstance(seed, np.random.RandomState) else seed
-        return random_scene(*layout, seed=int(np.random.default_rng(seed).integers(2**31 - 1))), layout
+        seeds = TRAIN_LAYOUT_SEEDS
+        return random_scene(*layout, seed=int(np.random.default_rng(seed).integers(seeds.start, seeds.stop))), layout
     return load_scene(scene), None
 
 
@@ -202,20 +203,26 @@ class WeldCells:
         self._no_arc.setflags(write=False)
         self._any_welding = False
 
-    def reset(self, cells: np.ndarray | None = None) -> None:
+    def reset(self, cells: np.ndarray | None = None, layout_seeds: list[int] | None = None) -> None:
         """Start a new episode in cells ``cells`` (an index array; all by default).
 
-        Per cell, from its own random stream: a fresh layout (``random:`` scenes)
+        Per cell, from its own random stream: a fresh layout (``random:`` scenes; a generator seed drawn
+        from ``TRAIN_LAYOUT_SEEDS``, or the cell's entry of ``layout_seeds``, e.g. the held-out split's)
         and the start jitter. Captures happen in control steps only, never here.
         """
         cells = np.arange(self.num_cells) if cells is None else np.asarray(cells, np.int64).reshape(-1)
         if cells.size == 0:
             return
+        if layout_seeds is not None and (self.random_layout is None or len(layout_seeds) != cells.size):
+            raise OptionError(f"layout seeds are for random: scenes, one per cell reset ({cells.size}); got "
+                              f"{len(layout_seeds)} for {'a random' if self.random_layout else 'a fixed'} scene")
         if self.random_layout is not None:
-            from weldcell.generator import random_scene
+            from weldcell.generator import TRAIN_LAYOUT_SEEDS, random_scene
 
-            for b in cells.tolist():
-                scene = random_scene(*self.random_layout, seed=int(self.rngs[b].randint(2**31 - 1)))
+            for i, b in enumerate(cells.tolist()):
+                seed = (int(self.rngs[b].randint(TRAIN_LAYOUT_SEEDS.start, TRAIN_LAYOUT_SEEDS.stop)) if layout_seeds is None
+                        else int(layout_seeds[i]))
+                scene = random_scene(*self.random_layout, seed=seed)
                 self.physics.adopt_layout(b, scene)
                 self._read_layout(b, scene)
             self._layout_changed()

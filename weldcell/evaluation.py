@@ -153,6 +153,7 @@ def evaluate(
     planner_ratios: bool = False,
     ratio_max_arcs: int = RATIO_MAX_ARCS,
     num_envs: int | None = None,
+    layout_seeds: Sequence[int] | None = None,
 ) -> Evaluation:
     """Run ``episodes`` rollouts with reset seeds ``seed, seed+1, ...`` and summarise them.
 
@@ -160,12 +161,15 @@ def evaluate(
     (default: a vector env's own B, else 1) run the episodes side by side (:func:`weldcell.rollout.run_episodes`; the
     per-episode results do not depend on it). ``stop_when(results_so_far)``
     returning True ends the evaluation early (the summary then covers the
-    episodes run; ``metrics["episodes"]`` says how many).
+    episodes run; ``metrics["episodes"]`` says how many). ``layout_seeds``: one
+    generator seed per episode for a ``random:`` scene (its layout; see
+    :func:`weldcell.rollout.run_episodes`).
     """
     venv = vector_env_like(env, num_envs)
     results = run_episodes(
         venv, policy, [seed + k for k in range(episodes)], record_trajectories=record_trajectories,
         planner_ratios=planner_ratios, ratio_max_arcs=ratio_max_arcs, on_episode=on_episode, stop_when=stop_when,
+        layout_seeds=layout_seeds,
     )
     metrics = summarize(results, venv.config.time_limit_steps)
     scene = venv.scenes[0]

@@ -41,7 +41,13 @@ from weldcell.geometry import point_segment_distance, segment_clearance, segment
 from weldcell.planning.geometry import TangentGraph
 from weldcell.scene import ASSETS_DIR, WORKSPACE_HALF_M
 
-_RANDOM_RE = re.compile(r"^random:(\d+),(\d+),(\d+)$")
+_RANGE_RE = re.compile(r"^random:(\d+)(?:-(\d+))?,(\d+)(?:-(\d+))?,(\d+)(?:-(\d+))?$")
+
+TEST_LAYOUT_SEEDS = range(0, 1_000_000)
+"""The held-out split: generator seeds kept for evaluation (``weldcell evaluate --layout-seeds``). Nothing
+trains on them: a ``random:`` scene's episodes draw their layouts from :data:`TRAIN_LAYOUT_SEEDS`."""
+TRAIN_LAYOUT_SEEDS = range(1_000_000, 2**31 - 1)
+"""The generator seeds a ``random:`` scene draws its layouts from, disjoint from :data:`TEST_LAYOUT_SEEDS`."""
 
 
 @dataclass(frozen=True)
@@ -72,16 +78,74 @@ class GeneratorConfig:
     """Layouts drawn before giving up with an error."""
 
 
-def parse_random_scene(text: str) -> tuple[int, int, int] | None:
-    """``"random:N,M,K"`` -> (n robots, m arcs, k obstacles); None when ``text`` does not start with ``random:``."""
+@dataclass(frozen=True)
+class LayoutRange:
+    """The sizes of ``"random:N1-N2,M1-M2,K1-K2"``: every (n, m, k) in the ranges with at least as many arcs as robots."""
+
+    robots: tuple[int, int]
+    """Fewest and most robots."""
+    arcs: tuple[int, int]
+    """Fewest and most arcs."""
+    obstacles: tuple[int, int]
+    """Fewest and most obstacles."""
+
+    @property
+    def sizes(self) -> list[tuple[int, int, int]]:
+        """Every (n, m, k) of the ranges that is a valid cell (m >= n), in order."""
+        (n0, n1), (m0, m1), (k0, k1) = self.robots, self.arcs, self.obstacles
+        return [(n, m, k) for n in range(n0, n1 + 1) for m in range(max(m0, n), m1 + 1) for k in range(k0, k1 + 1)]
+
+    @property
+    def largest(self) -> tuple[int, int, int]:
+        """The most robots, arcs and obstacles any size of the range has (what a padded row holds)."""
+        return self.robots[1], self.arcs[1], self.obstacles[1]
+
+    @property
+    def fixed(self) -> tuple[int, int, int] | None:
+        """(n, m, k) when the range holds one size, else None."""
+        sizes = self.sizes
+        return sizes[0] if len(sizes) == 1 else None
+
+    def spec(self) -> str:
+        """The ``random:`` text of this range (a plain ``random:N,M,K`` for one size)."""
+        return "random:" + ",".join(f"{lo}" if lo == hi else f"{lo}-{hi}" for lo, hi in (self.robots, self.arcs, self.obstacles))
+
+
+def parse_layout_range(text: str) -> LayoutRange | None:
+    """``"random:N,M,K"`` or ``"random:2-4,2-8,0-4"`` (ranges of robots, arcs, obstacles, both ends included)
+    -> its :class:`LayoutRange`; None when ``text`` does not start with ``random:``."""
     if not isinstance(text, str) or not text.startswith("random:"):
         return None
-    match = _RANDOM_RE.match(text.replace(" ", ""))
+    match = _RANGE_RE.match(text.replace(" ", ""))
     if not match:
-        raise OptionError(f"--scene {text!r}: write random:N,M,K (robots, arcs, obstacles), e.g. random:3,4,2")
-    n, m, k = (int(g) for g in match.groups())
-    _check_counts(n, m, k, f"--scene {text}")
-    return n, m, k
+        raise OptionError(f"--scene {text!r}: write random:N,M,K (robots, arcs, obstacles), e.g. random:3,4,2, "
+                          "or ranges for a training distribution, e.g. random:2-4,2-8,0-4")
+    g = match.groups()
+    pairs = [(int(g[i]), int(g[i + 1] if g[i + 1] is not None else g[i])) for i in (0, 2, 4)]
+    for (lo, hi), what in zip(pairs, ("robots", "arcs", "obstacles")):
+        if hi < lo:
+            raise OptionError(f"--scene {text}: the {what} range {lo}-{hi} runs backwards; write it low-high")
+    layouts = LayoutRange(*pairs)
+    if not layouts.sizes:
+        raise OptionError(f"--scene {text}: no size in the ranges has at least as many arcs as robots; widen the arcs' range")
+    _check_counts(*layouts.sizes[0], f"--scene {text}")
+    _check_density(*layouts.largest, GeneratorConfig(), f"--scene {text}")  # the densest cell of the range
+    return layouts
+
+
+def parse_random_scene(text: str) -> tuple[int, int, int] | None:
+    """``"random:N,M,K"`` -> (n robots, m arcs, k obstacles); None when ``text`` does not start with ``random:``.
+
+    A range (``random:2-4,2-8,0-4``) holds cells of several sizes, which no env holds at once: it is
+    refused here with a message that says where it goes (``weldcell train --arch entity``)."""
+    layouts = parse_layout_range(text)
+    if layouts is None:
+        return None
+    if layouts.fixed is None:
+        raise OptionError(f"--scene {text}: a range of sizes is a training distribution for a size-free policy "
+                          "(weldcell train --arch entity --scene ...); an env or a single evaluation holds one size: "
+                          "give random:N,M,K")
+    return layouts.fixed
 
 
 def _check_counts(n: int, m: int, k: int, where: str) -> None:

@@ -177,8 +177,12 @@ def run_episodes(
     on_step: Callable[[WeldVectorEnv, np.ndarray], None] | None = None,
     on_transition: Callable[..., None] | None = None,
     max_steps: int | None = None,
+    layout_seeds: Sequence[int] | None = None,
 ) -> list[EpisodeResult]:
     """One episode per seed of ``seeds``, B at a time; results in the order of ``seeds``.
+
+    ``layout_seeds`` (as many as ``seeds``; ``random:`` scenes only) gives each episode its generated
+    layout, e.g. the held-out split's (``weldcell.generator.TEST_LAYOUT_SEEDS``).
 
     ``stop_when(results_so_far)`` returning True ends the rollout early (the
     episodes still running are dropped). ``on_step(env, steps)`` runs after
@@ -203,6 +207,10 @@ def run_episodes(
     trajectories: list[list[np.ndarray]] = [[] for _ in range(B)]
     results: dict[int, EpisodeResult] = {}
     queue = list(range(len(seeds)))
+    if layout_seeds is not None:
+        layout_seeds = list(layout_seeds)
+        if len(layout_seeds) != len(seeds):
+            raise OptionError(f"{len(layout_seeds)} layout seeds for {len(seeds)} episodes; give one per episode")
 
     def start(cells: np.ndarray) -> np.ndarray:
         """Next episodes of the queue in ``cells`` (those that get one); returns the observations."""
@@ -210,7 +218,8 @@ def run_episodes(
         mask = np.zeros(B, bool)
         mask[cells] = True
         ks = [queue.pop(0) for _ in cells]
-        obs, _ = env.reset(seed=[seeds[k] for k in ks], options={"reset_mask": mask})
+        options = {"reset_mask": mask, "layout_seeds": None if layout_seeds is None else [layout_seeds[k] for k in ks]}
+        obs, _ = env.reset(seed=[seeds[k] for k in ks], options=options)
         episode[cells] = ks
         for array in (returns, obstacle_steps, robot_steps, steps):
             array[cells] = 0

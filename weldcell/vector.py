@@ -120,7 +120,10 @@ class WeldVectorEnv(gymnasium.vector.VectorEnv):
 
         ``seed`` s seeds sub-environment b with s + b; a list gives one seed per
         sub-environment (per masked one with a reset mask), None keeps each
-        sub-environment's random stream going.
+        sub-environment's random stream going. With a ``random:`` scene,
+        ``options["layout_seeds"]`` (one generator seed per sub-environment reset)
+        gives each its layout, e.g. from the held-out ``weldcell.generator.TEST_LAYOUT_SEEDS``;
+        without it each draws one from ``TRAIN_LAYOUT_SEEDS``.
         """
         B = self.num_envs
         mask = np.ones(B, bool)
@@ -139,7 +142,8 @@ class WeldVectorEnv(gymnasium.vector.VectorEnv):
             for b, s in zip(cells.tolist(), seeds):
                 if s is not None:
                     self.cells.rngs[b].seed(int(s) % 2**32)
-        self.cells.reset(cells)
+        layout_seeds = None if not options or options.get("layout_seeds") is None else list(options["layout_seeds"])
+        self.cells.reset(cells, layout_seeds)
         self._ended[cells] = False
         self._started = True
         self._obs = self.cells.observe()

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from weldcell.cli.options import add_task_flags, check_output_file, seed_type, task_options_from_args
+from weldcell.cli.options import add_task_flags, check_output_file, seed_list_type, seed_type, task_options_from_args
 from weldcell.errors import OptionError
 from weldcell.evaluation import RATIO_MAX_ARCS
 from weldcell.plotting import scene_stem
@@ -46,8 +46,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"compute the planner ratios only for cells of at most M arcs; larger cells take seconds to minutes "
         f"of planning per episode (default: {RATIO_MAX_ARCS}, the exact planner's range)",
     )
-    parser.add_argument("--scene", default=None, help="scene name or MJCF file (default: the checkpoint's, else paper)")
-    parser.add_argument("--episodes", type=int, default=100, metavar="N", help="evaluation episodes (default: 100)")
+    parser.add_argument(
+        "--scene", default=None,
+        help="scene name, MJCF file, random:N,M,K, or a range such as random:2-4,4,1-3 (each size evaluated and "
+        "reported on its own; default: the checkpoint's, else paper)",
+    )
+    parser.add_argument(
+        "--layout-seeds", type=seed_list_type, default=None, metavar="S",
+        help="with a random: scene, the generator seeds of the layouts, one per episode (e.g. 10000-10199; "
+        "0-999999 is the held-out split nothing trains on)",
+    )
+    parser.add_argument("--episodes", type=int, default=None, metavar="N",
+                        help="evaluation episodes (default: one per --layout-seeds seed, else 100)")
     parser.add_argument("--seed", type=seed_type, default=0, help="episode k resets with seed SEED+k (default: 0)")
     parser.add_argument(
         "--num-envs", type=int, default=1, metavar="B",
@@ -95,8 +105,12 @@ def run_evaluation(
     planner_ratios: bool = False,
     ratio_max_arcs: int = RATIO_MAX_ARCS,
     num_envs: int = 1,
+    layout_seeds: list[int] | None = None,
 ):
-    """Evaluate a checkpoint or a scripted policy; returns the :class:`weldcell.evaluation.Evaluation`."""
+    """Evaluate a checkpoint or a scripted policy; returns the :class:`weldcell.evaluation.Evaluation`.
+
+    ``layout_seeds``: for a ``random:N,M,K`` scene, episode k's layout is generated from seed
+    ``layout_seeds[k % len(layout_seeds)]``."""
     import weldcell
     from weldcell.evaluation import evaluate
 
@@ -122,9 +136,28 @@ def run_evaluation(
             planner_ratios=planner_ratios,
             ratio_max_arcs=ratio_max_arcs,
             num_envs=min(num_envs, episodes),
+            layout_seeds=None if layout_seeds is None else [layout_seeds[k % len(layout_seeds)] for k in range(episodes)],
         )
     evaluation.scene = scene
     return evaluation
+
+
+def scene_sizes(scene: str, layout_seeds: list[int] | None) -> list[str]:
+    """The scenes one evaluation covers: ``scene``, or each size of a ``random:`` range as ``random:N,M,K``
+    (every size is reported on its own). ``--layout-seeds`` needs a ``random:`` scene."""
+    from weldcell.generator import TEST_LAYOUT_SEEDS, parse_layout_range
+
+    layouts = parse_layout_range(scene)
+    if layout_seeds is not None:
+        if layouts is None:
+            raise OptionError(f"--layout-seeds: the scene {scene} is not generated; give --scene random:N,M,K (or a range)")
+        outside = [s for s in layout_seeds if s not in TEST_LAYOUT_SEEDS]
+        if outside:
+            print(f"note: layout seeds such as {outside[0]} are outside the held-out split ({TEST_LAYOUT_SEEDS.start}-"
+                  f"{TEST_LAYOUT_SEEDS.stop - 1}): training draws layouts from there", file=sys.stderr)
+    if layouts is None:
+        return [scene]
+    return [f"random:{n},{m},{k}" for n, m, k in layouts.sizes]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -134,8 +167,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.checkpoint is None and not args.policy:
         raise OptionError(f"give --checkpoint C and/or --policy NAME [NAME ...] ({', '.join(SCRIPTED_POLICIES)})")
-    if args.episodes < 1:
-        raise OptionError(f"--episodes {args.episodes}: evaluate at least 1 episode")
+    episodes = args.episodes if args.episodes is not None else len(args.layout_seeds) if args.layout_seeds else 100
+    if episodes < 1:
+        raise OptionError(f"--episodes {episodes}: evaluate at least 1 episode")
     if args.out is not None:  # before the rollouts, not after minutes of them
         check_output_file(args.out)
     overrides = task_options_from_args(args, args._task_fields)
@@ -144,13 +178,14 @@ def run(args: argparse.Namespace) -> int:
     if args.checkpoint is not None and scene is None:
         _, _, saved_task, scene = load_any_policy(args.checkpoint, None, "cpu")
         task = {**saved_task, **overrides}  # scripted policies run on the checkpoint's scene and task options
+    scenes = scene_sizes(scene or "paper", args.layout_seeds)
     evaluations = []
-    for checkpoint, policy in jobs:
+    for (checkpoint, policy), scene in ((job, one) for one in scenes for job in jobs):
         evaluation = run_evaluation(
             checkpoint,
             policy,
             scene,
-            args.episodes,
+            episodes,
             args.seed,
             overrides if checkpoint is not None else task,
             args.device,
@@ -158,7 +193,10 @@ def run(args: argparse.Namespace) -> int:
             planner_ratios=not args.no_ratios,
             ratio_max_arcs=args.ratio_max_arcs,
             num_envs=args.num_envs,
+            layout_seeds=args.layout_seeds,
         )
+        if len(scenes) > 1:
+            evaluation.policy = f"{evaluation.policy} on {scene}"  # the comparison table's row: one per size
         evaluations.append(evaluation)
         print(f"policy {evaluation.policy} on {evaluation.scene}")
         print(format_metrics(evaluation.metrics))

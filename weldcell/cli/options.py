@@ -96,6 +96,21 @@ def seed_type(text: str) -> int:
     return value
 
 
+def seed_list_type(text: str) -> list[int]:
+    """argparse type: seeds as ``10000-10199``, ``3,5,8`` or ``0-9,20`` (ranges include both ends), in order, without repeats."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        lo, _, hi = part.strip().partition("-")
+        try:
+            first, last = int(lo), int(hi or lo)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: write seeds as 10000-10199, 3,5,8 or 0-9,20") from None
+        if not 0 <= first <= last <= SEED_MAX:
+            raise argparse.ArgumentTypeError(f"{part.strip()!r}: give low-high seeds in 0..{SEED_MAX}")
+        seeds += [s for s in range(first, last + 1) if s not in seeds]
+    return seeds
+
+
 def _flag_type(kind: Any, flag: str) -> Any:
     """A converter for ``kind`` (int, float, str, tuple[int, ...]) whose errors name ``flag``."""
     origin = typing.get_origin(kind)
