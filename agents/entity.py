@@ -45,20 +45,41 @@ from weldcell.observations import (ARC_SIZE, ARC_WELDED, ARC_WELDED_BY_ME, NEIGH
 
 @dataclass(frozen=True)
 class Layout:
-    """Where the blocks of one observation row sit, for n robots, m arcs and k obstacles."""
+    """Where the blocks of one observation row sit, for n robots, m arcs and k obstacles.
+
+    ``padded``: rows of a training distribution of sizes (``weldcell train --scene random:2-4,2-8,0-4``).
+    Each cell's rows are written into this, the range's largest size, and end in m + n presence flags:
+    which arc slots and which robots the cell has (:func:`agents.sizes.pad_rows`). A slot or a robot a
+    cell lacks is masked out of every readout, so a padded row acts as the cell's own row would.
+    """
 
     n_robots: int
     n_arcs: int
     n_obstacles: int
+    padded: bool = False
+
+    @property
+    def row_size(self) -> int:
+        """Numbers in one row: the observation, and with ``padded`` the m + n presence flags after it."""
+        return observation_size(self.n_robots, self.n_arcs, self.n_obstacles) + (self.n_arcs + self.n_robots if self.padded else 0)
+
+    def presence(self, rows: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """Rows (..., row_size) -> which arcs (..., m) and which robots (..., n) the cell has; None, None
+        for rows of one cell's own size (everything is there)."""
+        if not self.padded:
+            return None, None
+        m, n = self.n_arcs, self.n_robots
+        tail = rows[..., -(m + n):] > 0.5
+        return tail[..., :m], tail[..., m:]
 
     @classmethod
-    def of(cls, n_robots: int, obs_dim: int, n_arcs: int) -> Layout:
+    def of(cls, n_robots: int, obs_dim: int, n_arcs: int, padded: bool = False) -> Layout:
         """The layout of rows of width ``obs_dim``; the obstacles are what is left after the robots and arcs."""
-        rest = obs_dim - observation_size(n_robots, n_arcs, 0)
+        rest = obs_dim - observation_size(n_robots, n_arcs, 0) - (n_arcs + n_robots if padded else 0)
         if n_robots < 2 or n_arcs < 1 or rest < 0 or rest % OBSTACLE_SIZE:
             raise ValueError(f"observations of size {obs_dim} are not weldcell rows of {n_robots} robots and {n_arcs} arcs "
-                             f"(6 + 7 m + 6 (n - 1) + 4 k numbers, weldcell.observations)")
-        return cls(n_robots, n_arcs, rest // OBSTACLE_SIZE)
+                             f"(6 + 7 m + 6 (n - 1) + 4 k numbers, weldcell.observations{', then m + n presence flags' if padded else ''})")
+        return cls(n_robots, n_arcs, rest // OBSTACLE_SIZE, padded)
 
     @cached_property
     def _blocks(self) -> dict[str, slice]:
@@ -154,20 +175,22 @@ class EntityActors(nn.Module):
         """The independent networks (each clipped on its own): the one actor."""
         return [self.net]
 
-    def pre_activation(self, obs: torch.Tensor) -> torch.Tensor:
-        """The outputs before tanh."""
-        me, arcs, neighbours, obstacles = self.layout.split(obs)  # (N, B, ...)
+    def pre_activation(self, obs: torch.Tensor, layout: Layout | None = None) -> torch.Tensor:
+        """The outputs before tanh; ``layout``: the rows' own (another cell's size), else the one built with."""
+        layout = self.layout if layout is None else layout
+        me, arcs, neighbours, obstacles = layout.split(obs)  # (N, B, ...)
         net = self.net
-        tokens = [net.encode("arc", arcs), net.encode("neighbour", neighbours)]
-        masks = [_all(arcs), _visible(neighbours)]
-        if self.layout.n_obstacles:
+        arcs_there, _ = layout.presence(obs)
+        tokens = [net.encode("arc", arcs), net.encode("neighbour", neighbours)]  # a robot a cell lacks: an invisible slot
+        masks = [_all(arcs) if arcs_there is None else arcs_there, _visible(neighbours)]
+        if layout.n_obstacles:
             tokens.append(net.encode("obstacle", obstacles))
             masks.append(_visible(obstacles))
         out = net.read(net.encode("me", me).unsqueeze(-2), torch.cat(tokens, dim=-2), torch.cat(masks, dim=-1))
         return out.squeeze(-2)
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.pre_activation(obs))
+    def forward(self, obs: torch.Tensor, layout: Layout | None = None) -> torch.Tensor:
+        return torch.tanh(self.pre_activation(obs, layout))
 
 
 class EntityCritics(nn.Module):
@@ -197,8 +220,7 @@ class EntityCritics(nn.Module):
     def cell_tokens(self, joint_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """The cell in its own frame from (M, B, N*obs_dim): robots (M, B, N, 8) before their actions, arcs
         (M, B, m, 6), and obstacles (M, B, k, 4) with their mask (M, B, k)."""
-        n = self.layout.n_robots
-        obs = joint_obs.unflatten(-1, (n, -1))
+        obs = joint_obs.unflatten(-1, (self.layout.n_robots, -1))
         selves, arcs, _, obstacles = self.layout.split(obs)  # (M, B, n, ...)
         where = selves[..., :2]  # every robot's position: each robot's relative numbers become the cell's frame
         arcs_0 = arcs[..., 0, :, :]  # every robot sees every arc; robot 0's copy, back in the cell's frame
@@ -224,7 +246,10 @@ class EntityCritics(nn.Module):
         robots, arcs, (obstacles, seen) = self.cell_tokens(joint_obs)
         actions = joint_act.unflatten(-1, (n, self.act_dim))
         robots = torch.cat([robots.expand(rows, *robots.shape[1:]), actions.expand(rows, *actions.shape[1:])], dim=-1)
-        masks = [_all(robots), _all(arcs).expand(rows, -1, -1)] + ([seen.expand(rows, -1, -1)] if self.layout.n_obstacles else [])
+        arcs_there, robots_there = self.layout.presence(joint_obs.unflatten(-1, (n, -1))[..., 0, :])  # robot 0's row: every row has them
+        masks = [_all(robots) if robots_there is None else robots_there.expand(rows, -1, -1),
+                 (_all(arcs) if arcs_there is None else arcs_there).expand(rows, -1, -1)]
+        masks += [seen.expand(rows, -1, -1)] if self.layout.n_obstacles else []
         mask = torch.cat(masks, dim=-1)  # the same for every head
         out = []
         for net in self.nets[: self.n_heads if heads is None else heads]:

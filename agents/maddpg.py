@@ -128,12 +128,18 @@ def critic_obs_dim(config: TrainConfig, n_agents: int, obs_dim: int, n_arcs: int
     return n_agents * SELF_SIZE + n_arcs * (n_agents + 1)
 
 
-def build_actors(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int, n_arcs: int | None = None) -> Actors | EntityActors:
-    """The actors of ``config.arch`` (the learner's and a loaded policy's); the entity ones need the scene's arcs."""
+def build_actors(config: TrainConfig, n_agents: int, obs_dim: int, act_dim: int, n_arcs: int | None = None,
+                 padded: bool = False) -> Actors | EntityActors:
+    """The actors of ``config.arch`` (the learner's and a loaded policy's); the entity ones need the scene's arcs.
+
+    ``padded``: rows of a distribution of sizes, padded to its largest (``agents.entity.Layout``); entity only."""
     if config.arch == "entity":
         if n_arcs is None:
             raise ValueError("arch entity needs the scene's number of arcs (MADDPG(..., n_arcs=m))")
-        return EntityActors(Layout.of(n_agents, obs_dim, n_arcs), act_dim, config.actor_hidden, config.entity_width, config.entity_heads)
+        layout = Layout.of(n_agents, obs_dim, n_arcs, padded)
+        return EntityActors(layout, act_dim, config.actor_hidden, config.entity_width, config.entity_heads)
+    if padded:
+        raise OptionError("a range of cell sizes (random:2-4,...) needs a size-free policy: train it with --arch entity")
     return Actors(n_agents, obs_dim, act_dim, config.actor_hidden, shared=config.share_weights)
 
 
@@ -169,20 +175,23 @@ class MADDPG:
     """Actors, critics, their targets and optimisers for ``n_agents`` robots."""
 
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, config: TrainConfig, device: str | torch.device = "cpu",
-                 n_arcs: int | None = None) -> None:
-        """``n_arcs``: the scene's arcs, needed with ``critic_input`` state (where each arc's flags sit in an observation)."""
+                 n_arcs: int | None = None, padded: bool = False) -> None:
+        """``n_arcs``: the scene's arcs, needed with ``critic_input`` state (where each arc's flags sit in an observation)
+        and the entity networks. ``padded``: rows of a distribution of sizes (``agents.entity.Layout``): n_agents,
+        obs_dim and n_arcs are its largest cell's, and the robots a cell lacks are left out of every loss."""
         self.n_agents, self.obs_dim, self.act_dim, self.n_arcs = n_agents, obs_dim, act_dim, n_arcs
         self.config = config
         keep_freed_memory()
         self.device = torch.device(device)
         n = n_agents
         self.shared = config.shared_networks
-        self.actors = build_actors(config, n, obs_dim, act_dim, n_arcs).to(self.device)
+        self.padded = padded
+        self.actors = build_actors(config, n, obs_dim, act_dim, n_arcs, padded).to(self.device)
         heads = config.critic_heads
         critic_width = critic_obs_dim(config, n, obs_dim, n_arcs)  # raises for the state critic without n_arcs
         self._state_index = self._state_columns(n_arcs) if config.critic_input == "state" else None
         if config.arch == "entity":
-            self.critics = EntityCritics(Layout.of(n, obs_dim, n_arcs), act_dim, config.critic_hidden, heads,  # type: ignore[arg-type]
+            self.critics = EntityCritics(Layout.of(n, obs_dim, n_arcs, padded), act_dim, config.critic_hidden, heads,  # type: ignore[arg-type]
                                          config.entity_width, config.entity_heads).to(self.device)
         else:
             self.critics = Critics(n, critic_width, n * act_dim, config.critic_hidden, heads, shared=self.shared).to(self.device)
@@ -272,13 +281,28 @@ class MADDPG:
             if self.contact_multiplier != 1.0:  # the contact constraint: k3 r_c (stored beside r) weighs λ times
                 rewards = rewards + (self.contact_multiplier - 1.0) * b.costs
             # r_i of robot i's own minibatch, or the team's mean reward for every critic.
-            rewards = rewards.mean(dim=2).expand(self.n_agents, -1) if self.config.shared_reward else self._own(rewards)
+            there = self._robots_there(b.obs)  # (M, S, N) robots the row's cell has; None: all
+            if self.config.shared_reward:
+                team = rewards.mean(dim=2) if there is None else (rewards * there).sum(dim=2) / there.sum(dim=2)
+                rewards = team.expand(self.n_agents, -1)
+            else:
+                rewards = self._own(rewards)
             rewards = self.config.reward_scale * rewards
             # An n-step row bootstraps with γ^h (h = its horizon, agents.nstep); one-step rows keep line 12 as it is.
             gamma = self.config.gamma if self.config.n_step == 1 else self.config.gamma ** b.horizon.expand(self.n_agents, -1)
             y = td_target(rewards, next_q, b.terminated.expand(self.n_agents, -1), gamma)
         q = self.critics(self.critic_obs(b.obs), self.joint(b.actions))  # (heads, N, S)
-        return (y - q).pow(2).mean(dim=2).sum(dim=0)
+        if there is None:
+            return (y - q).pow(2).mean(dim=2).sum(dim=0)
+        own = self._own(there)  # (N, S): a robot a cell lacks has no value to learn there
+        return ((y - q).pow(2) * own).sum(dim=2).div(own.sum(dim=1).clamp(min=1.0)).sum(dim=0)
+
+    def _robots_there(self, obs: torch.Tensor) -> torch.Tensor | None:
+        """Observations (M, S, N, d) -> (M, S, N) 1.0 for the robots each row's cell has (padded rows), else None."""
+        if not self.padded:
+            return None
+        _, robots = self.critics.layout.presence(obs[:, :, 0])  # robot 0's row: every row carries the flags
+        return robots.to(obs.dtype)
 
     def actor_losses(self, b: Batch) -> torch.Tensor:
         """-mean_j Q_i(x^j, a_1^j..μ_i(o_i^j)..a_N^j) for every robot i -> (N,) (lines 14-15).

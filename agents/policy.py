@@ -45,6 +45,8 @@ class MADDPGPolicy:
         self.source = source
         """Where the actors came from (a checkpoint path), for messages."""
         self._order: list[str] = list(agent_names)
+        self.layout: Layout | None = None
+        """Entity actors: the layout of the cell :meth:`reset` last read (None: the actors' own)."""
 
     @property
     def size_free(self) -> bool:
@@ -54,9 +56,9 @@ class MADDPGPolicy:
     def reset(self, env: Any) -> None:
         """Fit the policy to ``env``'s cell: entity actors read its size, fixed-slot ones check it is the training size."""
         agents = list(env.possible_agents)
-        if self.size_free:
-            scene = env.scene
-            self.actors.layout = Layout(len(scene.robots), len(scene.arcs), len(scene.obstacles))
+        scene = getattr(env, "scene", None)  # weldcell's envs say their cell; another env is checked against the training size
+        if self.size_free and scene is not None:  # the actors may be shared (the learner's in training): only this policy's layout changes
+            self.layout = Layout(len(scene.robots), len(scene.arcs), len(scene.obstacles))
             self.obs_dim = observation_size(len(scene.robots), len(scene.arcs), len(scene.obstacles))
             self._order = agents
             return
@@ -84,7 +86,7 @@ class MADDPGPolicy:
             if name in observations:
                 obs[i] = observations[name]
         o = torch.as_tensor(obs, device=self.device).unsqueeze(1)
-        actions = self.actors(o).squeeze(1).cpu().numpy().astype(np.float32)
+        actions = self._forward(o).squeeze(1).cpu().numpy().astype(np.float32)
         return {name: actions[i] for i, name in enumerate(self._order) if name in observations}
 
 
@@ -92,7 +94,10 @@ class MADDPGPolicy:
     def act_batch(self, observations: np.ndarray) -> np.ndarray:
         """(B, n, obs_dim) observations of B cells -> (B, n, 2) actions, one forward pass (weldcell.rollout)."""
         o = torch.as_tensor(np.ascontiguousarray(np.swapaxes(observations, 0, 1), np.float32), device=self.device)  # (n, B, d)
-        return np.swapaxes(self.actors(o).cpu().numpy(), 0, 1)
+        return np.swapaxes(self._forward(o).cpu().numpy(), 0, 1)
+
+    def _forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actors(obs, self.layout) if self.size_free else self.actors(obs)
 
 
 def policy_from_payload(payload: dict[str, Any], device: torch.device | str = "cpu", source: str = "") -> MADDPGPolicy:
@@ -103,7 +108,7 @@ def policy_from_payload(payload: dict[str, Any], device: torch.device | str = "c
     if config.arch == "entity" and n_arcs is None:
         raise CheckpointError(f"{source}: an entity policy's checkpoint without the scene's number of arcs (n_arcs); the file is inconsistent")
     try:
-        actors = build_actors(config, len(payload["agents"]), obs_dim, act_dim, n_arcs)
+        actors = build_actors(config, len(payload["agents"]), obs_dim, act_dim, n_arcs, bool(payload.get("padded", False)))
     except ValueError as exc:
         raise CheckpointError(f"{source}: {exc}; the file is inconsistent") from None
     try:

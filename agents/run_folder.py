@@ -87,10 +87,11 @@ selection_*: blank, or the episodes and rates the best checkpoint's selection sc
 ran: the evaluation's own and the confirmation's together)."""
 
 
-def metrics_fields(agents: Sequence[str]) -> list[str]:
-    """Columns of metrics.csv for robots ``agents``."""
+def metrics_fields(agents: Sequence[str], sizes: bool = False) -> list[str]:
+    """Columns of metrics.csv for robots ``agents``; ``sizes``: a run over a range of cell sizes, whose rows say
+    each episode's cell ("NxMxK": robots, arcs, obstacles) and leave blank the robots it lacks."""
     return (
-        ["episode", "steps", "return_total"]
+        ["episode"] + (["cell"] if sizes else []) + ["steps", "return_total"]
         + [f"return_{a}" for a in agents]
         + ["arcs_welded", "all_welded", "obstacle_collision", "obstacle_contact_steps", "robot_collision", "robot_contact_steps"]
         + ["path_length_m_total"]

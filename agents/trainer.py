@@ -57,16 +57,19 @@ import torch
 import weldcell
 from agents.buffer import ReplayBuffer
 from agents.nstep import NStepWindow
-from agents.config import MIN_COMPLETION_RATE, RATE_TOLERANCE, TrainConfig, failed_rates
+from agents.config import DEMONSTRATORS, MIN_COMPLETION_RATE, RATE_TOLERANCE, TrainConfig, failed_rates
 from agents.maddpg import MADDPG, flushed_denormals, resolve_device, resolve_threads
 from agents.memory import available_memory_bytes, check_memory, estimate_memory  # noqa: F401  (re-exported)
 from agents.demonstrations import Demonstrator, fastest_policy
+from agents.entity import Layout
+from agents.sizes import CellSizes, pad_robots, pad_rows
 from agents.noise import GaussianNoise
 from agents.policy import MADDPGPolicy
 from agents.run_folder import EVAL_FIELDS, SELECTION_FIELDS, RunFolder, RunLock, metrics_fields, task_options_dict  # noqa: F401  (RunLock re-exported)
 from weldcell.config import TaskConfig
 from weldcell.errors import CheckpointError, OptionError
 from weldcell.evaluation import evaluate, score, summarize
+from weldcell.generator import parse_layout_range
 
 EVAL_SEED = 1_000_000
 """Reset seeds of the evaluations during training (fixed, so scores compare across checkpoints)."""
@@ -132,6 +135,22 @@ class _Explorer:
 
     def reset(self, env: Any) -> None:
         """Nothing to check: the learner was built for this cell."""
+
+
+class _Padding:
+    """A round's rows into the learner's: identity for one size; over a range, padded to its largest (agents.sizes)."""
+
+    def __init__(self, source: Layout | None = None, target: Layout | None = None) -> None:
+        self.source, self.target = source, target
+
+    def rows(self, obs: np.ndarray) -> np.ndarray:
+        return obs if self.source is None else pad_rows(obs, self.source, self.target)
+
+    def robots(self, values: np.ndarray) -> np.ndarray:
+        return values if self.source is None else pad_robots(values, self.target.n_robots)
+
+
+_NO_PADDING = _Padding()
 
 
 def lr_factor(decay_start: int, episode: int, total: int) -> float:
@@ -215,33 +234,50 @@ class Trainer:
         torch.manual_seed(config.seed)
         self.device = resolve_device(config.device)
         self.num_envs = config.num_envs
-        # No autoreset: every episode of a round is reset with its own seed, as in weldcell.rollout.
-        self.env = weldcell.vector_env(self.scene, num_envs=self.num_envs, autoreset_mode="disabled", **task_options_dict(self.train_task))
-        """The B training cells (``autoreset_mode="disabled"``), on the training task."""
-        # Evaluation runs every episode of an evaluation side by side (one batched actor call per step).
-        self.eval_env = weldcell.vector_env(
-            self.scene, num_envs=min(config.eval_episodes, EVAL_MAX_CELLS), autoreset_mode="disabled", **task_options_dict(self.eval_task)
-        )
-        """The evaluation cells: the evaluation task (no training-only shaping)."""
-        self.agents = [robot.name for robot in self.eval_env.scenes[0].robots]
-        self.metrics_fields = metrics_fields(self.agents)
+        layouts = parse_layout_range(self.scene)
+        self.sizes = CellSizes(layouts, self.num_envs, task_options_dict(self.train_task), config.seed) if layouts and not layouts.fixed else None
+        """A range of cell sizes (``random:2-4,2-8,0-4``): one env per size, rows padded to the largest (agents.sizes); None for one size."""
+        if self.sizes is not None:
+            if config.arch != "entity":
+                raise OptionError(f"--scene {self.scene}: a range of cell sizes needs a size-free policy; train it with --arch entity")
+            per_size = math.ceil(config.eval_episodes / len(self.sizes.eval_sizes))
+            self.eval_envs = [self.sizes.env(size, min(per_size, EVAL_MAX_CELLS), task_options_dict(self.eval_task), "eval")
+                              for size in self.sizes.eval_sizes]
+            self.env = self.sizes.env(self.sizes.size_of_round(0))  # each round takes its own size's (run_round)
+            self.agents = self.sizes.agents()
+            self.obs_dim, self.act_dim = self.sizes.layout.row_size, int(self.env.single_action_space.shape[-1])
+        else:
+            # No autoreset: every episode of a round is reset with its own seed, as in weldcell.rollout.
+            self.env = weldcell.vector_env(self.scene, num_envs=self.num_envs, autoreset_mode="disabled", **task_options_dict(self.train_task))
+            # Evaluation runs every episode of an evaluation side by side (one batched actor call per step).
+            self.eval_envs = [weldcell.vector_env(
+                self.scene, num_envs=min(config.eval_episodes, EVAL_MAX_CELLS), autoreset_mode="disabled", **task_options_dict(self.eval_task)
+            )]
+            self.agents = [robot.name for robot in self.eval_envs[0].scenes[0].robots]
+            self.obs_dim = int(self.eval_envs[0].single_observation_space.shape[-1])
+            self.act_dim = int(self.eval_envs[0].single_action_space.shape[-1])
+            if self.env.single_observation_space.shape != (len(self.agents), self.obs_dim):
+                raise OptionError(f"{self.scene}: the training cells observe {self.env.single_observation_space.shape}, "
+                                  f"the evaluation env {(len(self.agents), self.obs_dim)}")
+        """``env``: the B training cells of this round (``autoreset_mode="disabled"``), on the training task;
+        ``eval_envs``: the evaluation cells, on the evaluation task (no training-only shaping), one env per size evaluated."""
+        self.eval_env = self.eval_envs[0]
+        self.metrics_fields = metrics_fields(self.agents, sizes=self.sizes is not None)
         n = len(self.agents)
-        self.obs_dim = int(self.eval_env.single_observation_space.shape[-1])
-        self.act_dim = int(self.eval_env.single_action_space.shape[-1])
-        if self.env.single_observation_space.shape != (n, self.obs_dim):
-            raise OptionError(f"{self.scene}: the training cells observe {self.env.single_observation_space.shape}, the evaluation env {(n, self.obs_dim)}")
+        n_arcs = self.sizes.layout.n_arcs if self.sizes is not None else len(self.eval_env.scenes[0].arcs)
         # Before anything large is allocated: a huge scene must fail here, in one line.
         self.memory_estimate_bytes = check_memory(config, n, self.obs_dim, self.act_dim, where=f"{self.scene}: ")
         self.folder.take()
         try:
             seeds = np.random.SeedSequence(config.seed).spawn(2)
-            self.learner = MADDPG(n, self.obs_dim, self.act_dim, config, self.device, n_arcs=len(self.eval_env.scenes[0].arcs))
+            self.learner = MADDPG(n, self.obs_dim, self.act_dim, config, self.device, n_arcs=n_arcs, padded=self.sizes is not None)
             self.buffer = ReplayBuffer(config.buffer_size, n, self.obs_dim, self.act_dim, seed=seeds[0])
             self.noise = GaussianNoise(
                 config.noise_std_start, config.noise_std_end, config.noise_decay_episodes, seed=seeds[1], correlation=config.noise_correlation
             )
             # The scripted policy of the first demo_episodes (agents.demonstrations); None without.
-            self.demonstrator = Demonstrator(self.env, self._demo_policy()) if config.demo_episodes > 0 else None
+            self._demonstrators: dict[int, Demonstrator] = {}
+            self._demo_name = self._demo_policy() if config.demo_episodes > 0 else None
             self._expert = np.zeros((self.num_envs, n, self.act_dim), np.float32)  # its last actions, before the noise
             self.episode = 0
             """Episodes completed."""
@@ -298,7 +334,7 @@ class Trainer:
         self._session_start = start_time
         interrupted = budget_reached = False
         if self.episode < cfg.demo_episodes:
-            self.log(f"demonstrations: episodes {self.episode + 1}-{cfg.demo_episodes} act with the {self.demonstrator.name} policy plus noise "
+            self.log(f"demonstrations: episodes {self.episode + 1}-{cfg.demo_episodes} act with the {self._demo_name} policy plus noise "
                      "(--demo-episodes 0: none)")
         bar = tqdm(
             total=total,
@@ -369,10 +405,23 @@ class Trainer:
             budget_reached=budget_reached,
         )
 
+    @property
+    def demonstrator(self) -> Demonstrator | None:
+        """The scripted policy of the demonstration episodes on this round's cells (one per env); None without."""
+        if self._demo_name is None:
+            return None
+        if id(self.env) not in self._demonstrators:
+            self._demonstrators[id(self.env)] = Demonstrator(self.env, self._demo_name)
+        return self._demonstrators[id(self.env)]
+
     def _demo_policy(self) -> str:
-        """``demo_policy``, with ``fastest`` resolved on the evaluation cell (agents.demonstrations.fastest_policy)."""
+        """``demo_policy``, with ``fastest`` resolved on the evaluation cell (agents.demonstrations.fastest_policy);
+        over a range of sizes, whose every episode is another layout, ``fastest`` is the first demonstrator (the planner)."""
         if self.config.demo_policy != "fastest":
             return self.config.demo_policy
+        if self.sizes is not None:
+            self.log(f"demonstrations: --demo-policy fastest over a range of sizes is {DEMONSTRATORS[0]} (each episode has its own layout)")
+            return DEMONSTRATORS[0]
         name, scores = fastest_policy(self.eval_env)
         shown = ", ".join(f"{k} {rate * 100:.0f} % clean in {steps:.1f} steps" for k, (rate, steps) in scores.items())
         self.log(f"demonstrations: --demo-policy fastest chose {name} on this cell ({shown})")
@@ -427,6 +476,7 @@ class Trainer:
         B = self.num_envs
         episodes = self.episode + np.arange(B)
         updating = self.episode >= cfg.warmup_episodes
+        pad = self._round_padding()  # identity for one size; else this round's env, its rows padded to the largest size
         # A round is demonstrations whole (its cells start their episodes together): one before demo_episodes.
         demo_round = self.episode < cfg.demo_episodes
         random_rows = (episodes < cfg.warmup_episodes) & cfg.warmup_random_actions & (not demo_round)
@@ -439,12 +489,15 @@ class Trainer:
         window = NStepWindow(cfg.n_step, cfg.gamma, B) if cfg.n_step > 1 else None
 
         def store_and_update(obs, actions, rewards, next_obs, terminated, truncated, live) -> None:
-            reward = rewards.astype(np.float32)
+            reward = pad.robots(rewards.astype(np.float32))
+            obs, next_obs = pad.rows(obs), pad.rows(next_obs)
             # What the env applied, not the policy's noisy output: a welding robot's action is ignored (zero),
             # and its row is marked, so its critic sees the true joint action and its actor gets no gradient there.
-            applied = self.env.applied_actions.astype(np.float32)
-            acting, next_acting = (~self.env.ignored_actions).astype(np.float32), (~self.env.welding).astype(np.float32)
-            cost = self.env.collision_rewards.astype(np.float32)  # k3 r_c, stored beside r for the contact constraint
+            # A robot a padded row's cell lacks is marked not acting either.
+            applied = pad.robots(self.env.applied_actions.astype(np.float32))
+            acting = pad.robots((~self.env.ignored_actions).astype(np.float32))
+            next_acting = pad.robots((~self.env.welding).astype(np.float32))
+            cost = pad.robots(self.env.collision_rewards.astype(np.float32))  # k3 r_c, stored beside r for the contact constraint
             # A demonstration row keeps the demonstrator's own action beside the applied one (the cloning target).
             expert = self._expert if demo_round else np.zeros_like(applied)
             if window is None:
@@ -475,7 +528,7 @@ class Trainer:
             ends[id(result)] = (self.env_steps, self.learner.updates, len(losses))
 
         # Lines 3-9 in the one rollout loop: reset with each episode's seed, act (μ_i(o_i) + P_t), step.
-        explorer = _Explorer(lambda obs: self._act(obs, sigmas, random_rows, demo_round))
+        explorer = _Explorer(lambda obs: self._act(obs, sigmas, random_rows, demo_round, pad))
         seeds = [_episode_seed(cfg.seed, int(k)) for k in episodes[:count]]
         results = run_episodes(self.env, explorer, seeds, on_transition=store_and_update, on_episode=ended)
         rows = []
@@ -483,6 +536,7 @@ class Trainer:
             end_env_steps, end_updates, end_losses = ends[id(result)]
             rows.append({
                 "episode": int(episodes[b]) + 1,
+                **({} if pad.source is None else {"cell": f"{pad.source.n_robots}x{pad.source.n_arcs}x{pad.source.n_obstacles}"}),
                 "steps": result.steps,
                 "return_total": float(np.sum(result.returns)),
                 **{f"return_{a}": float(r) for a, r in zip(self.agents, result.returns)},
@@ -503,23 +557,25 @@ class Trainer:
             })
         return rows
 
-    def _act(self, obs: np.ndarray, sigmas: np.ndarray, random_rows: np.ndarray, demo_round: bool) -> np.ndarray:
-        """Line 5 for every cell: observations (B, N, obs_dim) -> actions (B, N, act_dim) in [-1, 1].
+    def _act(self, obs: np.ndarray, sigmas: np.ndarray, random_rows: np.ndarray, demo_round: bool, pad: _Padding = _NO_PADDING) -> np.ndarray:
+        """Line 5 for every cell: observations (B, n, obs_dim) -> actions (B, n, act_dim) in [-1, 1].
 
         One actor call for the whole batch (in a ``demo_round`` the
         demonstrator's actions instead), then the noise of each cell's episode
         (σ per cell); cells in ``random_rows`` act uniformly at random (warm-up
-        with ``warmup_random_actions``).
+        with ``warmup_random_actions``). Over a range of sizes the actors read the
+        rows padded (``pad``, the round's) and the noise is drawn for the largest
+        cell's N robots, whatever the round's size.
         """
         shape = (obs.shape[0], len(self.agents), self.act_dim)
         actions = np.zeros(shape, np.float32)
         if not random_rows.all():
             if demo_round:
-                mu = self._expert = self.demonstrator.act(obs)
+                mu = self._expert = pad.robots(self.demonstrator.act(obs))
             else:
                 with torch.no_grad():
                     # Robot i's actor takes the B cells' o_i as one batch: (N, B, obs_dim).
-                    mu = self.learner.actors(torch.as_tensor(obs, device=self.device).transpose(0, 1))
+                    mu = self.learner.actors(torch.as_tensor(pad.rows(obs), device=self.device).transpose(0, 1))
                 mu = mu.transpose(0, 1).cpu().numpy()
             if np.any(sigmas > 0.0):
                 # GaussianNoise.__call__ with one σ per cell: the same draws, the same clip.
@@ -529,7 +585,15 @@ class Trainer:
         if random_rows.any():
             uniform = self.noise.rng.uniform(-1.0, 1.0, shape).astype(np.float32)
             actions = np.where(random_rows[:, None, None], uniform, actions)
-        return actions
+        return actions[:, : obs.shape[1]]
+
+    def _round_padding(self) -> _Padding:
+        """Over a range of sizes: take this round's env (its size drawn from the round's first episode) and its padding."""
+        if self.sizes is None:
+            return _NO_PADDING
+        size = self.sizes.size_of_round(self.episode)
+        self.env = self.sizes.env(size)
+        return _Padding(self.sizes.source(size), self.sizes.layout)
 
     def _sample(self):
         # Line 11 sits inside the agent loop: with sample_per_agent a minibatch per robot, stacked (one index draw).
@@ -569,14 +633,14 @@ class Trainer:
         # An interrupt may cut the rollouts short: the evaluation is then redone on resume (pending_eval).
         self.pending_eval = True
         with self._interruptible():
-            evaluation = evaluate(self.eval_env, policy, cfg.eval_episodes, seed=EVAL_SEED)
-            metrics, confirmation = evaluation.metrics, None
+            episodes = self._evaluate(policy, cfg.eval_episodes, EVAL_SEED)
+            metrics, confirmation = summarize(episodes, self.eval_env.config.time_limit_steps), None
             current = selection_key(metrics)
             rates_met = current[0] > 0.0
             if cfg.eval_confirm_episodes > 0 and rates_met and (self.best_score is None or current > self.best_score):
                 # Looks solved and best: scored on more start seeds before it becomes best.pt.
-                more = evaluate(self.eval_env, policy, cfg.eval_confirm_episodes, seed=EVAL_SEED + cfg.eval_episodes)
-                confirmation = summarize(evaluation.episodes + more.episodes, self.eval_env.config.time_limit_steps)
+                more = self._evaluate(policy, cfg.eval_confirm_episodes, EVAL_SEED + cfg.eval_episodes)
+                confirmation = summarize(episodes + more, self.eval_env.config.time_limit_steps)
                 current = selection_key(confirmation)
         self.pending_eval = False
         if cfg.contact_multiplier_step > 0.0:
@@ -595,6 +659,18 @@ class Trainer:
         if self.config.keep_policies:  # for curves and time-to-solve measured afterwards on other seeds
             self.folder.save_policy(self.episode, self._policy_payload())
         return metrics, improved, confirmation
+
+    def _evaluate(self, policy: MADDPGPolicy, episodes: int, seed: int) -> list[Any]:
+        """The episodes of one evaluation, reset seeds ``seed, seed + 1, ...``: on the evaluation cell, or over a range
+        of sizes split evenly between its evaluation sizes (the same layouts each time: the seeds fix them)."""
+        envs = self.eval_envs
+        share = [episodes // len(envs) + (i < episodes % len(envs)) for i in range(len(envs))]
+        results, start = [], seed
+        for env, count in zip(envs, share):
+            if count:
+                results += evaluate(env, policy, count, seed=start).episodes
+                start += count
+        return results
 
     def run_wall_s(self) -> float:
         """Wall-clock seconds this run has trained, over all its sessions (evaluations included)."""
@@ -650,6 +726,7 @@ class Trainer:
             "obs_dim": self.obs_dim,
             "act_dim": self.act_dim,
             "n_arcs": self.learner.n_arcs,
+            "padded": self.sizes is not None,  # rows of a range of sizes (agents.entity.Layout); the policy acts on any cell
             "learner": self.learner.state_dict(),
             "progress": {
                 "episode": self.episode,

@@ -177,7 +177,7 @@ def test_an_entity_checkpoint_of_3_robots_acts_on_cells_of_another_size(scene):
     policy = _entity_policy()  # 3 robots, 4 arcs, 2 obstacles: `paper`'s size
     result = evaluate(weldcell.vector_env(scene, num_envs=2, autoreset_mode="disabled", seed=0, time_limit_steps=20), policy, episodes=2)
     n = int(scene.split(":")[1].split(",")[0])
-    assert policy.actors.layout.n_robots == n and result.metrics["episodes"] == 2
+    assert policy.layout.n_robots == n and result.metrics["episodes"] == 2
     env = weldcell.parallel_env(scene, time_limit_steps=5)
     obs, _ = env.reset(seed=1)
     policy.reset(env)
