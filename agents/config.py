@@ -429,6 +429,16 @@ MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_t
                             demo_bc_weight=0.4, demo_bc_q_filter=False, eval_confirm_episodes=70)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
+
+NETWORK_FIELDS = ("algo", "arch", "actor_hidden", "critic_hidden", "entity_width", "entity_heads", "share_weights", "critic_input")
+"""The fields that shape a learner's networks: a run started from another's (``--init``) takes them from it."""
+INIT_OVERRIDES: Mapping[str, Any] = MappingProxyType({
+    # A run that starts from a policy that already welds needs no scripted episodes to show it how (and so
+    # nothing to clone).
+    "demo_episodes": 0,
+    "demo_bc_weight": 0.0,
+})
+"""What ``--init`` changes in the preset unless the flag is given (docs/learner.md, "Fine-tuning")."""
 """Named presets selectable with ``weldcell train --preset``."""
 
 # The task options of the training env only (weldcell.config.TaskConfig fields); the evaluation env,

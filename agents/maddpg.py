@@ -431,6 +431,17 @@ class MADDPG:
             state["average_actors"] = self.average_actors.state_dict()
         return state
 
+    def load_networks(self, state: dict) -> None:
+        """Start from another run's networks (``weldcell train --init``): its policy (the averaged actors where it
+        kept them) as the actors, their target and average, and its critics and their targets where it saved them
+        (a policy checkpoint has actors only: the critics then start fresh). Optimisers and counters start anew."""
+        policy = state.get("average_actors", state["actors"])
+        for actors in (self.actors, self.target_actors, *([self.average_actors] if self.average_actors is not None else [])):
+            actors.load_state_dict(policy)
+        if "critics" in state:
+            self.critics.load_state_dict(state["critics"])
+            self.target_critics.load_state_dict(state.get("target_critics", state["critics"]))
+
     def load_state_dict(self, state: dict) -> None:
         """Inverse of :meth:`state_dict`."""
         self.actors.load_state_dict(state["actors"])

@@ -57,7 +57,7 @@ import torch
 import weldcell
 from agents.buffer import ReplayBuffer
 from agents.nstep import NStepWindow
-from agents.config import DEMONSTRATORS, MIN_COMPLETION_RATE, RATE_TOLERANCE, TrainConfig, failed_rates
+from agents.config import DEMONSTRATORS, MIN_COMPLETION_RATE, NETWORK_FIELDS, RATE_TOLERANCE, TrainConfig, failed_rates
 from agents.maddpg import MADDPG, flushed_denormals, resolve_device, resolve_threads
 from agents.memory import available_memory_bytes, check_memory, estimate_memory  # noqa: F401  (re-exported)
 from agents.demonstrations import Demonstrator, fastest_policy
@@ -223,9 +223,13 @@ class Trainer:
         eval_task: TaskConfig | Mapping[str, Any] | None = None,
         resume: bool = False,
         preset: str | None = None,
+        init: Mapping[str, Any] | None = None,
         log: Callable[[str], None] = print,
     ) -> None:
+        """``init``: a loaded checkpoint whose networks a new run starts from (``weldcell train --init``; its
+        ``"source"`` names it in messages and config.json); its network fields must be the config's."""
         self.config, self.scene, self.preset, self.log, self.resume = config, str(scene), preset, log, resume
+        self.init_source = None if init is None else str(init.get("source", "checkpoint"))
         self.train_task = _task(train_task)
         self.eval_task = self.train_task if eval_task is None else _task(eval_task)
         self.folder = RunFolder(run_dir, resume=resume, log=log)  # checks the path only; taken below
@@ -271,6 +275,8 @@ class Trainer:
         try:
             seeds = np.random.SeedSequence(config.seed).spawn(2)
             self.learner = MADDPG(n, self.obs_dim, self.act_dim, config, self.device, n_arcs=n_arcs, padded=self.sizes is not None)
+            if init is not None and not resume:
+                self._init_networks(init)
             self.buffer = ReplayBuffer(config.buffer_size, n, self.obs_dim, self.act_dim, seed=seeds[0])
             self.noise = GaussianNoise(
                 config.noise_std_start, config.noise_std_end, config.noise_decay_episodes, seed=seeds[1], correlation=config.noise_correlation
@@ -298,6 +304,22 @@ class Trainer:
         except BaseException:
             self.close()
             raise
+
+    def _init_networks(self, payload: Mapping[str, Any]) -> None:
+        """The learner's networks from ``payload``'s (entity networks fit any cell; the fixed-slot ones only the same size)."""
+        source = self.init_source
+        theirs = TrainConfig.from_dict(payload["config"])
+        differ = [f"{k} {getattr(theirs, k)} (this run: {getattr(self.config, k)})" for k in NETWORK_FIELDS if getattr(theirs, k) != getattr(self.config, k)]
+        if differ:
+            raise CheckpointError(f"--init {source}: its networks have {', '.join(differ)}; leave those flags out to take the checkpoint's")
+        if theirs.arch != "entity" and (payload["agents"] != self.agents or int(payload["obs_dim"]) != self.obs_dim):
+            raise CheckpointError(f"--init {source}: fixed-slot networks of {len(payload['agents'])} robots and observations of size "
+                                  f"{payload['obs_dim']} do not fit {self.scene}; start from an --arch entity checkpoint for another size")
+        try:
+            self.learner.load_networks(payload["learner"])
+        except (RuntimeError, KeyError) as exc:
+            raise CheckpointError(f"--init {source}: its weights do not fit its own config ({type(exc).__name__}); the file is inconsistent") from None
+        self.log(f"init: the networks start from {source}")
 
     def close(self) -> None:
         """Release the run folder (its lock); the trainer can still be read, and train() takes it again."""
@@ -705,6 +727,7 @@ class Trainer:
             "agents": self.agents,
             "obs_dim": self.obs_dim,
             "act_dim": self.act_dim,
+            "init": self.init_source,
             "command": sys.argv,
             "versions": {
                 "python": platform.python_version(),

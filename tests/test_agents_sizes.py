@@ -5,6 +5,7 @@ a policy for any size."""
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -158,3 +159,33 @@ def test_a_run_over_a_range_resumes_as_it_would_have_gone_on(tmp_path):
     straight, resumed = rows(tmp_path / "straight"), rows(tmp_path / "resumed")
     assert [r["cell"] for r in straight] == [r["cell"] for r in resumed] and len(straight) == 4
     assert straight == resumed
+
+
+def test_a_run_started_from_another_runs_networks_begins_with_its_policy_on_a_cell_of_another_size(tmp_path, capsys):
+    from agents.checkpoint import load_checkpoint
+    from weldcell.cli import main
+    from weldcell.errors import CheckpointError
+
+    task = {"time_limit_steps": 20, "start_jitter_m": 0.05}
+    source = Trainer(ENTITY, "random:2,3,1", task, tmp_path / "source", log=lambda _: None).train(episodes=2, progress=False)
+    payload = load_checkpoint(source.latest_checkpoint)
+    payload["source"] = "source.pt"
+    trainer = Trainer(ENTITY, "random:3,4,0", task, tmp_path / "tuned", init=payload, log=lambda _: None)
+    policy = payload["learner"].get("average_actors", payload["learner"]["actors"])
+    for name, value in trainer.learner.policy_actors.state_dict().items():
+        assert torch.equal(value, policy[name]), name
+    for name, value in trainer.learner.critics.state_dict().items():
+        assert torch.equal(value, payload["learner"]["critics"][name]), name
+    trainer.close()
+    with pytest.raises(CheckpointError, match=r"--init source.pt: its networks have entity_width 8 \(this run: 16\)"):
+        Trainer(dataclasses.replace(ENTITY, entity_width=16), "random:3,4,0", task, tmp_path / "wide", init=payload, log=lambda _: None)
+    # The CLI takes the checkpoint's network options and turns demonstrations off; a contradicting flag is refused.
+    code = main(["train", "--scene", "random:2,2,0", "--init", str(source.latest_checkpoint), "--episodes", "1", "--warmup-episodes", "1",
+                 "--eval-every-episodes", "1", "--eval-episodes", "1", "--task-time-limit-steps", "10", "--out", str(tmp_path / "cli"), "--no-progress"])
+    assert code == 0
+    saved = json.loads((tmp_path / "cli" / "config.json").read_text())
+    assert saved["train"]["arch"] == "entity" and saved["train"]["entity_width"] == 8 and saved["train"]["demo_episodes"] == 0
+    assert saved["init"] == str(source.latest_checkpoint)
+    assert main(["train", "--scene", "random:2,2,0", "--init", str(source.latest_checkpoint), "--arch", "mlp", "--episodes", "1",
+                 "--out", str(tmp_path / "refused"), "--no-progress"]) == 2
+    assert "its networks have arch entity (this run: mlp)" in capsys.readouterr().err

@@ -138,3 +138,14 @@ def test_reward_curve_is_a_5_episode_mean_then_savitzky_golay():
     t = np.linspace(-1, 1, 30)
     np.testing.assert_allclose(savgol_smooth(t**3 - t, window=21), t**3 - t, atol=1e-9)
     np.testing.assert_allclose(savgol_smooth(np.array([1.0, 5.0, 2.0]), window=21), [1.0, 5.0, 2.0])
+
+
+def test_a_summary_over_cells_of_several_sizes_has_totals_but_no_per_robot_means():
+    from weldcell.evaluation import format_metrics
+
+    two = _episode(makespan=10, returns=(1.0, 2.0), paths=(0.5, 0.5))
+    three = _episode(completed=False, arcs=1, returns=(1.0, 1.0, 1.0), paths=(1.0, 1.0, 2.0))
+    metrics = summarize([two, three], time_limit_steps=20)
+    assert metrics["path_length_m_total"] == pytest.approx(2.5) and metrics["return_mean"] == pytest.approx(3.0)
+    assert metrics["path_length_m_per_robot"] is None and metrics["return_per_robot"] is None
+    assert "total 2.50 m" in format_metrics(metrics)

@@ -67,8 +67,10 @@ def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = 
     completed = np.array([e.completed for e in episodes])
     makespans = [e.makespan_steps for e in episodes if e.makespan_steps is not None]
     limit = time_limit_steps if time_limit_steps is not None else max(e.steps for e in episodes)
-    paths = np.array([e.path_length_m for e in episodes])  # (episodes, robots)
-    returns = np.array([e.returns for e in episodes])
+    # Per robot only where every episode has the same robots (episodes over a range of sizes have not: None there).
+    same_robots = len({len(e.path_length_m) for e in episodes}) == 1
+    path_totals = [float(np.sum(e.path_length_m)) for e in episodes]
+    return_totals = [float(np.sum(e.returns)) for e in episodes]
     obstacle = np.array([e.obstacle_collision for e in episodes])
     robot = np.array([e.robot_collision for e in episodes])
     clean = np.array([e.clean_success for e in episodes])
@@ -87,10 +89,10 @@ def summarize(episodes: Sequence[EpisodeResult], time_limit_steps: int | None = 
         "makespan_steps_mean": float(np.mean(makespans)) if makespans else None,
         "makespan_steps_std": float(np.std(makespans)) if makespans else None,
         "makespan_steps_censored_mean": float(np.mean([e.makespan_steps or limit for e in episodes])),
-        "path_length_m_per_robot": paths.mean(axis=0).tolist(),
-        "path_length_m_total": float(paths.sum(axis=1).mean()),
-        "return_per_robot": returns.mean(axis=0).tolist(),
-        "return_mean": float(returns.sum(axis=1).mean()),
+        "path_length_m_per_robot": np.mean([e.path_length_m for e in episodes], axis=0).tolist() if same_robots else None,
+        "path_length_m_total": float(np.mean(path_totals)),
+        "return_per_robot": np.mean([e.returns for e in episodes], axis=0).tolist() if same_robots else None,
+        "return_mean": float(np.mean(return_totals)),
         "steps_mean": float(np.mean([e.steps for e in episodes])),
         # Ratios to the reference planner (None unless evaluated with planner_ratios, or nothing completed).
         **{
@@ -191,7 +193,7 @@ def format_metrics(metrics: dict[str, Any]) -> str:
         f"robot-robot collision {pct(metrics['robot_collision_rate'])} of episodes",
         f"makespan              {'-' if makespan is None else f'{makespan:.1f}'} steps (completed episodes)",
         "path length           "
-        + "  ".join(f"{p:.2f}" for p in metrics["path_length_m_per_robot"])
+        + "  ".join(f"{p:.2f}" for p in metrics["path_length_m_per_robot"] or [])
         + f"  total {metrics['path_length_m_total']:.2f} m",
         f"mean return           {metrics['return_mean']:.2f}",
     ]

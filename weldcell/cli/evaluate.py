@@ -31,7 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--policy",
         nargs="+",
         metavar="NAME",
-        help=f"scripted policies: {', '.join(SCRIPTED_POLICIES)}; several (and --checkpoint) are compared side by side",
+        help=f"scripted policies ({', '.join(SCRIPTED_POLICIES)}) or general, the shipped policy for any cell; "
+        "several (and --checkpoint) are compared side by side",
     )
     parser.add_argument(
         "--no-ratios",
@@ -69,8 +70,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run, _task_fields=add_task_flags(parser, note="default: the checkpoint's, else"))
 
 
+def policy_names() -> tuple[str, ...]:
+    """What ``--policy`` takes: weldcell's scripted policies and the trained ones shipped in the package (agents.shipped)."""
+    from agents.shipped import SHIPPED
+
+    return (*SCRIPTED_POLICIES, *SHIPPED)
+
+
 def load_any_policy(checkpoint: Path | None, policy: str | None, device: str = "auto", seed: int = 0) -> tuple[Any, str, dict[str, Any], str]:
-    """(policy, label, task options, scene) of a checkpoint or of a scripted policy by name."""
+    """(policy, label, task options, scene) of a checkpoint, a shipped policy (``general``) or a scripted policy by name.
+
+    A shipped policy is a checkpoint inside the package; its default scene is ``paper`` (its training
+    scene is a distribution of generated layouts)."""
+    from agents.shipped import SHIPPED, shipped_path
+
+    if policy in SHIPPED:
+        loaded, _, task, _ = load_any_policy(shipped_path(policy), None, device, seed)
+        return loaded, policy, task, "paper"
     if checkpoint is not None:
         from agents.checkpoint import load_checkpoint
         from agents.maddpg import resolve_device
@@ -166,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
     from weldcell.evaluation import comparison_table, format_metrics
 
     if args.checkpoint is None and not args.policy:
-        raise OptionError(f"give --checkpoint C and/or --policy NAME [NAME ...] ({', '.join(SCRIPTED_POLICIES)})")
+        raise OptionError(f"give --checkpoint C and/or --policy NAME [NAME ...] ({', '.join(policy_names())})")
     episodes = args.episodes if args.episodes is not None else len(args.layout_seeds) if args.layout_seeds else 100
     if episodes < 1:
         raise OptionError(f"--episodes {episodes}: evaluate at least 1 episode")

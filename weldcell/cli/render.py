@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from weldcell.errors import OptionError
-from weldcell.policies import SCRIPTED_POLICIES
+from weldcell.cli.evaluate import policy_names
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,9 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--scene", default=None, help="bundled scene name or MJCF path (default: the checkpoint's, else paper)")
     parser.add_argument(
         "--policy",
-        choices=SCRIPTED_POLICIES,
+        choices=policy_names(),
         default=None,
-        help="scripted policy (default: greedy; not with --checkpoint)",
+        help="scripted policy, or general: the shipped policy for any cell (default: greedy; not with --checkpoint)",
     )
     parser.add_argument("--checkpoint", type=Path, default=None, help="a trained checkpoint (.pt or run folder) to roll out")
     parser.add_argument("--device", default="auto", help="torch device for --checkpoint (default: %(default)s)")

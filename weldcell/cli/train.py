@@ -87,6 +87,11 @@ def add_train_arguments(parser: argparse.ArgumentParser, default_out: str = "run
         action="store_true",
         help="continue the run in --out from checkpoints/latest.pt and the replay buffer saved with it (verified)",
     )
+    parser.add_argument(
+        "--init", default=None, metavar="C",
+        help="start the networks from a checkpoint (.pt or run folder) or from general, the shipped policy for any cell: "
+        "its network options (algo, arch, widths) are taken, and demonstrations are off unless --demo-episodes is given",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     group = parser.add_argument_group(f"learner options (agents.config.TrainConfig; shown: the {DEFAULT_PRESET} preset)")
     parser.set_defaults(
@@ -120,10 +125,15 @@ def resolve_preset(args: argparse.Namespace) -> str:
     return args.preset
 
 
-def build_train_config(args: argparse.Namespace):
-    from agents.config import get_preset
+def build_train_config(args: argparse.Namespace, init: dict | None = None):
+    """The preset with the flags given; with ``init`` (a loaded ``--init`` checkpoint) its network fields and
+    ``agents.config.INIT_OVERRIDES`` under the flags (a network flag that contradicts the checkpoint is refused later)."""
+    from agents.config import INIT_OVERRIDES, NETWORK_FIELDS, TrainConfig, get_preset
 
     base = get_preset(resolve_preset(args))
+    if init is not None:
+        theirs = TrainConfig.from_dict(init["config"])
+        base = dataclasses.replace(base, **INIT_OVERRIDES, **{k: getattr(theirs, k) for k in NETWORK_FIELDS})
     overrides = given_flags(args, args._train_fields)
     try:
         return dataclasses.replace(base, **overrides)
@@ -167,6 +177,7 @@ def make_trainer(args: argparse.Namespace, log=print):
         train_flags = given_flags(args, args._train_fields)
         task_flags = task_options_from_args(args, args._task_fields)
         refused = ["--preset"] if args.preset is not None else []
+        refused += ["--init"] if getattr(args, "init", None) else []
         # What --resume lets you change: the run's length and where it executes; the rest is config.json's.
         changeable = ("episodes", "max_minutes", *EXECUTION_FIELDS)
         refused += [flag_name(n) for n in sorted(set(train_flags) - set(changeable))]
@@ -182,10 +193,23 @@ def make_trainer(args: argparse.Namespace, log=print):
         return Trainer(
             config, saved["scene"], train_task=train_task, eval_task=eval_task, run_dir=args.out, resume=True, preset=saved.get("preset"), log=log
         )
-    config = build_train_config(args)
+    init = load_init(args.init) if getattr(args, "init", None) else None
+    config = build_train_config(args, init)
     train_task, eval_task = build_tasks(args)
     out = check_run_dir(args.out or default_run_dir(args.scene, args.preset, config.seed))
-    return Trainer(config, args.scene, train_task=train_task, eval_task=eval_task, run_dir=out, resume=False, preset=args.preset, log=log)
+    return Trainer(config, args.scene, train_task=train_task, eval_task=eval_task, run_dir=out, resume=False, preset=args.preset,
+                   init=init, log=log)
+
+
+def load_init(init: str) -> dict:
+    """The checkpoint of ``--init``: a shipped policy by name (general) or a .pt file or run folder, with ``"source"`` set."""
+    from agents.checkpoint import load_checkpoint
+    from agents.shipped import SHIPPED, shipped_path
+
+    path = shipped_path(init) if init in SHIPPED else Path(init)
+    payload = load_checkpoint(path, map_location="cpu")
+    payload["source"] = init if init in SHIPPED else str(path)
+    return payload
 
 
 def report(result, log=print) -> None:

@@ -1,0 +1,28 @@
+"""Policies that ship inside the package, used by name: ``weldcell evaluate --policy general``,
+``weldcell render --policy general``, ``weldcell train --init general``.
+
+Each is a policy checkpoint (the actors and the critics a fine-tuning run starts from, no optimiser or
+replay buffer) beside a JSON file that says how it was trained and what it measured (``NAME.json``).
+``general`` is the size-free entity policy trained over generated layouts of 2-4 robots, 2-8 arcs and
+0-4 obstacles (docs/results.md, "One policy for every cell").
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from weldcell.errors import CheckpointError
+
+HERE = Path(__file__).resolve().parent
+SHIPPED = ("general",)
+"""The names of the shipped policies."""
+
+
+def shipped_path(name: str) -> Path:
+    """The checkpoint of shipped policy ``name``; a CheckpointError says what is missing."""
+    if name not in SHIPPED:
+        raise CheckpointError(f"no shipped policy {name!r}; the package ships {', '.join(SHIPPED)}")
+    path = HERE / f"{name}.pt"
+    if not path.is_file():
+        raise CheckpointError(f"{path}: the shipped policy {name!r} is missing from this install; reinstall weldcell (pip install -e .)")
+    return path
