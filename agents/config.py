@@ -166,6 +166,10 @@ class TrainConfig:
     """During warm-up act uniformly at random instead of with the (untrained) actor plus noise."""
     demo_episodes: int = 0
     """Episodes at the start of training driven by the scripted policy demo_policy plus the episode's noise instead of the actors, their transitions stored like any other (agents/demonstrations.py); rounds of B cells: a round that starts before this episode is all demonstrations. 0: none (the paper)."""
+    demo_every_rounds: int = 0
+    """After the demo_episodes, every this-many-th round of B episodes is a demonstration round too (0: none). Over a
+    distribution of layouts each demonstration shows a layout the actors have not seen, and the cloning term keeps
+    rows of the demonstrator for the whole run, as DQfD (Hester et al. 2018) keeps its demonstrations."""
     demo_policy: str = "planner"
     """The scripted policy of the demo_episodes (weldcell.policies.make_policy): planner (the reference plan's tracker), planner-full-speed (its tracker on the whole bounds), greedy, or fastest: of those three, the one with the higher completion and then the shorter makespan over a few clean episodes of the cell, chosen when the run starts."""
     demo_bc_weight: float = 0.0
@@ -249,6 +253,8 @@ class TrainConfig:
             "max_minutes": (self.max_minutes >= 0.0, "a number of minutes >= 0 (0: no budget)"),
             "warmup_episodes": (self.warmup_episodes >= 0, "a whole number >= 0"),
             "demo_episodes": (self.demo_episodes >= 0, "a whole number >= 0 (0: no demonstrations)"),
+            "demo_every_rounds": (self.demo_every_rounds >= 0 and (self.demo_every_rounds == 0 or self.demo_episodes > 0),
+                                  "a whole number >= 0, and > 0 only with --demo-episodes > 0"),
             "demo_policy": (self.demo_policy in DEMO_POLICIES, f"one of {', '.join(DEMO_POLICIES)}"),
             "critic_input": (self.critic_input in CRITIC_INPUTS, f"one of {', '.join(CRITIC_INPUTS)}"),
             "arch": (self.arch in ARCHS, f"one of {', '.join(ARCHS)}"),
@@ -436,6 +442,7 @@ INIT_OVERRIDES: Mapping[str, Any] = MappingProxyType({
     # A run that starts from a policy that already welds needs no scripted episodes to show it how (and so
     # nothing to clone).
     "demo_episodes": 0,
+    "demo_every_rounds": 0,
     "demo_bc_weight": 0.0,
 })
 """What ``--init`` changes in the preset unless the flag is given (docs/learner.md, "Fine-tuning")."""

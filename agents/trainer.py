@@ -355,6 +355,8 @@ class Trainer:
         start_time, start_steps, start_updates = time.perf_counter(), self.env_steps, self.learner.updates
         self._session_start = start_time
         interrupted = budget_reached = False
+        if cfg.demo_every_rounds > 0:
+            self.log(f"demonstrations: also every {cfg.demo_every_rounds}th round of {self.num_envs} episodes after episode {cfg.demo_episodes}")
         if self.episode < cfg.demo_episodes:
             self.log(f"demonstrations: episodes {self.episode + 1}-{cfg.demo_episodes} act with the {self._demo_name} policy plus noise "
                      "(--demo-episodes 0: none)")
@@ -499,8 +501,9 @@ class Trainer:
         episodes = self.episode + np.arange(B)
         updating = self.episode >= cfg.warmup_episodes
         pad = self._round_padding()  # identity for one size; else this round's env, its rows padded to the largest size
-        # A round is demonstrations whole (its cells start their episodes together): one before demo_episodes.
-        demo_round = self.episode < cfg.demo_episodes
+        # A round is demonstrations whole (its cells start their episodes together): one before demo_episodes,
+        # then every demo_every_rounds-th.
+        demo_round = self.episode < cfg.demo_episodes or (cfg.demo_every_rounds > 0 and (self.episode // B) % cfg.demo_every_rounds == 0)
         random_rows = (episodes < cfg.warmup_episodes) & cfg.warmup_random_actions & (not demo_round)
         ahead = 0.0 if schedule_episode is None else schedule_episode - self.episode  # > 0 only when the budget runs the schedules
         sigmas = np.array([self.noise.std(float(k) + ahead) for k in episodes])

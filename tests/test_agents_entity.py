@@ -244,3 +244,33 @@ def test_permuting_robots_arcs_and_obstacles_in_the_xml_permutes_the_entity_acti
     positions = [{r.name: p for r, p in zip(env.scene.robots, env.task.snapshot().positions)} for env in envs]
     for name in names[0]:
         np.testing.assert_allclose(positions[1][name], positions[0][name], atol=1e-5)
+
+
+def test_the_entity_tokens_of_paper_are_its_robots_arcs_and_obstacles_one_by_one():
+    """Each token the entity networks read, checked against the cell itself (positions from the snapshot)."""
+    env = weldcell.parallel_env("paper", start_jitter_m=0.05)
+    policy = make_policy("greedy")
+    obs, _ = env.reset(seed=2)
+    policy.reset(env)
+    for _ in range(25):
+        obs, *_ = env.step(policy.act(obs))
+    snap = env.task.snapshot()
+    scene = env.scene
+    rows = torch.as_tensor(np.stack([obs[a] for a in env.possible_agents]))
+    layout = Layout(len(scene.robots), len(scene.arcs), len(scene.obstacles))
+    me, arcs, neighbours, obstacles = layout.split(rows)
+    radius = env.task.config.sensing_radius_m
+    for i in range(layout.n_robots):
+        p, v = snap.positions[i], snap.velocities[i]
+        np.testing.assert_allclose(me[i, :4], [*p, *v], atol=1e-5)
+        for j, arc in enumerate(scene.arcs):
+            np.testing.assert_allclose(arcs[i, j, :4], [*(arc.start - p), *(arc.end - p)], atol=1e-5)
+        others = [k for k in range(layout.n_robots) if k != i]
+        for slot, k in enumerate(others):
+            seen = np.linalg.norm(snap.positions[k] - p) <= radius
+            want = [1.0, *(snap.positions[k] - p), *(snap.velocities[k] - v), scene.robots[k].radius_m] if seen else [0.0] * 6
+            np.testing.assert_allclose(neighbours[i, slot], want, atol=1e-5)
+        for k, ob in enumerate(scene.obstacles):
+            seen = np.linalg.norm(ob.center - p) - ob.radius_m <= radius
+            want = [1.0, *(ob.center - p), ob.radius_m] if seen else [0.0] * 4
+            np.testing.assert_allclose(obstacles[i, k], want, atol=1e-5)

@@ -545,3 +545,23 @@ def test_the_fastest_demonstrator_is_the_cleaner_then_the_quicker(tmp_path, scen
     trainer = Trainer(dataclasses.replace(TINY, episodes=1, demo_episodes=1, demo_policy="fastest"), scene, TASK, tmp_path / "run", log=said.append)
     assert trainer.demonstrator.name == demonstrations.fastest_policy(trainer.eval_env)[0]
     assert any(f"--demo-policy fastest chose {trainer.demonstrator.name}" in line for line in said)
+
+
+def test_demonstration_rounds_come_first_then_every_kth_round(tmp_path, scene):
+    config = dataclasses.replace(TINY, num_envs=2, episodes=8, demo_episodes=2, demo_every_rounds=2, demo_policy="greedy")
+    trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
+    demo_per_round = []
+    real = trainer.run_round
+
+    def spy(count, schedule_episode=None):
+        before = len(trainer.buffer)
+        rows = real(count, schedule_episode)
+        demo_per_round.append(set(trainer.buffer.demo[before : len(trainer.buffer)].tolist()))
+        return rows
+
+    trainer.run_round = spy
+    trainer.train(progress=False)
+    # Rounds 0-3 start at episodes 0, 2, 4, 6: round 0 is the demo_episodes', round 2 (episode 4) every second round's.
+    assert demo_per_round == [{1.0}, {0.0}, {1.0}, {0.0}]
+    with pytest.raises(OptionError, match="--demo-every-rounds 2 is out of range"):
+        dataclasses.replace(TINY, demo_every_rounds=2)
