@@ -356,7 +356,7 @@ class Trainer:
         self._session_start = start_time
         interrupted = budget_reached = False
         if cfg.demo_every_rounds > 0:
-            self.log(f"demonstrations: also every {cfg.demo_every_rounds}th round of {self.num_envs} episodes after episode {cfg.demo_episodes}")
+            self.log(f"demonstrations: after episode {cfg.demo_episodes}, one round of {self.num_envs} episodes in every {cfg.demo_every_rounds} too")
         if self.episode < cfg.demo_episodes:
             self.log(f"demonstrations: episodes {self.episode + 1}-{cfg.demo_episodes} act with the {self._demo_name} policy plus noise "
                      "(--demo-episodes 0: none)")
