@@ -152,18 +152,6 @@ class _EntityNet(nn.Module):
         return self.head(torch.cat([me, self.readout(me, tokens, mask)], dim=-1))
 
 
-def _with_distances(arcs: torch.Tensor, neighbours: torch.Tensor, obstacles: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The actor's tokens with the distances that decide what a robot does next appended: to an arc's start and end,
-    to a neighbour's centre, to an obstacle's surface (centre distance - radius; the robot's own radius is the
-    same for every token). An invisible slot's zeros give a distance of 0, and it is masked anyway."""
-    def norm(xy: torch.Tensor) -> torch.Tensor:
-        return torch.linalg.vector_norm(xy, dim=-1, keepdim=True)
-
-    return (torch.cat([arcs, norm(arcs[..., 0:2]), norm(arcs[..., 2:4])], dim=-1),
-            torch.cat([neighbours, norm(neighbours[..., 1:3])], dim=-1),
-            torch.cat([obstacles, norm(obstacles[..., 1:3]) - obstacles[..., 3:4]], dim=-1))
-
-
 def _visible(block: torch.Tensor) -> torch.Tensor:
     return block[..., 0] > 0.5  # a slot's visible flag (weldcell.observations)
 
@@ -180,8 +168,7 @@ class EntityActors(nn.Module):
     def __init__(self, layout: Layout, act_dim: int, hidden: Sequence[int] = (256, 128), width: int = 64, heads: int = 4) -> None:
         super().__init__()
         self.layout = layout
-        # Each token with its distances appended (_with_distances): a ReLU layer draws a norm only coarsely.
-        kinds = {"me": SELF_SIZE, "arc": ARC_SIZE + 2, "neighbour": NEIGHBOUR_SIZE + 1, "obstacle": OBSTACLE_SIZE + 1}
+        kinds = {"me": SELF_SIZE, "arc": ARC_SIZE, "neighbour": NEIGHBOUR_SIZE, "obstacle": OBSTACLE_SIZE}
         self.net = _EntityNet(kinds, width, heads, hidden, act_dim)
 
     def networks(self) -> list[nn.Module]:
@@ -194,7 +181,6 @@ class EntityActors(nn.Module):
         me, arcs, neighbours, obstacles = layout.split(obs)  # (N, B, ...)
         net = self.net
         arcs_there, _ = layout.presence(obs)
-        arcs, neighbours, obstacles = _with_distances(arcs, neighbours, obstacles)
         tokens = [net.encode("arc", arcs), net.encode("neighbour", neighbours)]  # a robot a cell lacks: an invisible slot
         masks = [_all(arcs) if arcs_there is None else arcs_there, _visible(neighbours)]
         if layout.n_obstacles:
