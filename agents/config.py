@@ -434,7 +434,18 @@ MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_t
                             noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=40, demo_policy="fastest",
                             demo_bc_weight=0.4, demo_bc_q_filter=False, eval_confirm_episodes=70)
 
-PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
+# The general policy (issue 11; agents/sizes.py, docs/learner.md "One policy for every cell"): matd3 with the
+# size-free entity networks, trained over a range of generated layouts (weldcell train --preset general
+# --scene random:2-4,2-8,0-4) within a wall-clock budget, the schedules run over it. Rounds of 8 cells
+# (one size per round) for throughput. The planner's tracker demonstrates the first 160 episodes and one
+# round in every 3 after them, cloned as in matd3: each demonstration is a layout the actors have not seen.
+# The noise decays over 1,500 of the schedule's 3,000 episodes, the learning rates from episode 1,500, the
+# training evaluations every 48 episodes over 60 (10 on each of six sizes of the range).
+GENERAL = dataclasses.replace(MATD3, arch="entity", num_envs=8, demo_episodes=160, demo_every_rounds=3, demo_policy="planner",
+                              episodes=3000, max_minutes=55.0, schedule_over_budget=True, noise_decay_episodes=1500,
+                              lr_decay_start=1500, eval_every_episodes=48, eval_episodes=60)
+
+PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3, "general": GENERAL}
 
 NETWORK_FIELDS = ("algo", "arch", "actor_hidden", "critic_hidden", "entity_width", "entity_heads", "share_weights", "critic_input")
 """The fields that shape a learner's networks: a run started from another's (``--init``) takes them from it."""
@@ -502,7 +513,8 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     "clearance_margin_m": 0.05,
 })
 
-TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": MATD3_TRAIN_TASK}
+TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": MATD3_TRAIN_TASK,
+                                                      "general": MATD3_TRAIN_TASK}
 """Each preset's training-only task options. ``weldcell train`` builds the training task from the user's
 task flags and these, for every option the user did not give (an explicit flag wins); the evaluation task
 is the user's task flags alone. The learner itself (``agents.trainer.Trainer``) takes both tasks built."""
@@ -591,7 +603,7 @@ def train_task_options(preset: str, given: dict[str, Any]) -> dict[str, Any]:
 
 
 __all__ = [
-    "TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "DEFAULT_PRESET", "get_preset",
+    "TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "GENERAL", "DEFAULT_PRESET", "get_preset",
     "TRAIN_TASK_OVERRIDES", "WEIGHT_RELATIVE_TRAIN_TASK", "train_task_options", "weight_factors", "weight_factor_formula",
     "EXECUTION_FIELDS",
 ]
