@@ -436,13 +436,14 @@ MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_t
 
 # The general policy (issue 11; agents/sizes.py, docs/learner.md "One policy for every cell"): matd3 with the
 # size-free entity networks, trained over a range of generated layouts (weldcell train --preset general
-# --scene random:2-4,2-8,0-4) within a wall-clock budget, the schedules run over it. Rounds of 8 cells
+# --scene random:2-4,2-8,0-4) within a 45-min wall-clock budget (the issue's <= 60 min, with room for a
+# busy machine), the schedules run over it. Rounds of 8 cells
 # (one size per round) for throughput. The planner's tracker demonstrates the first 160 episodes and one
 # round in every 3 after them, cloned as in matd3: each demonstration is a layout the actors have not seen.
 # The noise decays over 1,500 of the schedule's 3,000 episodes, the learning rates from episode 1,500, the
 # training evaluations every 48 episodes over 60 (10 on each of six sizes of the range).
 GENERAL = dataclasses.replace(MATD3, arch="entity", num_envs=8, demo_episodes=160, demo_every_rounds=3, demo_policy="planner",
-                              episodes=3000, max_minutes=55.0, schedule_over_budget=True, noise_decay_episodes=1500,
+                              episodes=3000, max_minutes=45.0, schedule_over_budget=True, noise_decay_episodes=1500,
                               lr_decay_start=1500, eval_every_episodes=48, eval_episodes=60)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3, "general": GENERAL}
