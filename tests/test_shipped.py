@@ -1,0 +1,49 @@
+"""The shipped general policy (agents/shipped): in the package, small, documented, and it welds cells it
+never trained on, of the training sizes and others, through the same commands a user types."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from agents.shipped import HERE, SHIPPED, shipped_path
+from weldcell.errors import CheckpointError
+
+
+def test_the_general_policy_ships_small_with_how_it_was_trained():
+    path = shipped_path("general")
+    assert path.stat().st_size <= 5_000_000  # the issue's <= 5 MB
+    info = json.loads((HERE / "general.json").read_text())
+    run = info["run"]
+    assert run["preset"] == "general" and run["scene"].startswith("random:") and run["train"]["arch"] == "entity"
+    assert "train" in run["command"] and info["progress"]["wall_s"] <= 60 * 60  # trained within the issue's hour
+    with pytest.raises(CheckpointError, match="no shipped policy 'special'; the package ships general"):
+        shipped_path("special")
+    assert SHIPPED == ("general",)
+
+
+def _evaluate(tmp_path, capsys, scene: str, episodes: int) -> dict:
+    from weldcell.cli import main
+
+    out = tmp_path / "general.json"
+    code = main(["evaluate", "--policy", "general", "--scene", scene, "--episodes", str(episodes), "--num-envs", str(episodes),
+                 "--no-progress", "--no-ratios", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    return json.loads(out.read_text())["metrics"]
+
+
+def test_the_general_policy_welds_paper_which_it_never_trained_on(tmp_path, capsys):
+    metrics = _evaluate(tmp_path, capsys, "paper", 10)
+    # Measured with the shipped file: every arc in 10 of 10 here, 99 of 100 with ±0.05 m start jitter; it
+    # still touches an obstacle in every episode (docs/results.md, "One policy for every cell": issue 11 is open).
+    assert metrics["completion_rate"] >= 0.9 and metrics["arcs_welded_mean"] >= 3.9
+
+
+def test_the_general_policy_acts_on_a_users_cell_of_another_size(tmp_path, capsys, write_scene):
+    from conftest import TWO_ARCS, TWO_ROBOTS, cell_xml
+
+    scene = write_scene(cell_xml(TWO_ROBOTS, TWO_ARCS))  # a user's XML, written by hand: 2 robots, 2 arcs, no obstacle
+    metrics = _evaluate(tmp_path, capsys, str(scene), 4)
+    # Measured with the shipped file: both arcs in 4 of 4, untouched.
+    assert metrics["episodes"] == 4 and metrics["completion_rate"] >= 0.75 and metrics["obstacle_free_rate"] == 1.0
