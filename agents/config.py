@@ -166,6 +166,10 @@ class TrainConfig:
     """During warm-up act uniformly at random instead of with the (untrained) actor plus noise."""
     demo_episodes: int = 0
     """Episodes at the start of training driven by the scripted policy demo_policy plus the episode's noise instead of the actors, their transitions stored like any other (agents/demonstrations.py); rounds of B cells: a round that starts before this episode is all demonstrations. 0: none (the paper)."""
+    demo_every_rounds: int = 0
+    """After the demo_episodes, every this-many-th round of B episodes is a demonstration round too (0: none). Over a
+    distribution of layouts each demonstration shows a layout the actors have not seen, and the cloning term keeps
+    rows of the demonstrator for the whole run, as DQfD (Hester et al. 2018) keeps its demonstrations."""
     demo_policy: str = "planner"
     """The scripted policy of the demo_episodes (weldcell.policies.make_policy): planner (the reference plan's tracker), planner-full-speed (its tracker on the whole bounds), greedy, or fastest: of those three, the one with the higher completion and then the shorter makespan over a few clean episodes of the cell, chosen when the run starts."""
     demo_bc_weight: float = 0.0
@@ -249,6 +253,8 @@ class TrainConfig:
             "max_minutes": (self.max_minutes >= 0.0, "a number of minutes >= 0 (0: no budget)"),
             "warmup_episodes": (self.warmup_episodes >= 0, "a whole number >= 0"),
             "demo_episodes": (self.demo_episodes >= 0, "a whole number >= 0 (0: no demonstrations)"),
+            "demo_every_rounds": (self.demo_every_rounds >= 0 and (self.demo_every_rounds == 0 or self.demo_episodes > 0),
+                                  "a whole number >= 0, and > 0 only with --demo-episodes > 0"),
             "demo_policy": (self.demo_policy in DEMO_POLICIES, f"one of {', '.join(DEMO_POLICIES)}"),
             "critic_input": (self.critic_input in CRITIC_INPUTS, f"one of {', '.join(CRITIC_INPUTS)}"),
             "arch": (self.arch in ARCHS, f"one of {', '.join(ARCHS)}"),
@@ -428,7 +434,30 @@ MATD3 = dataclasses.replace(FAST, algo="matd3", policy_delay=2, policy_average_t
                             noise_std_end=0.1, n_step=3, gamma=0.97, demo_episodes=40, demo_policy="fastest",
                             demo_bc_weight=0.4, demo_bc_q_filter=False, eval_confirm_episodes=70)
 
-PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3}
+# The general policy (issue 11; agents/sizes.py, docs/learner.md "One policy for every cell"): matd3 with the
+# size-free entity networks, trained over a range of generated layouts (weldcell train --preset general
+# --scene random:2-4,2-8,0-4) within a 45-min wall-clock budget (the issue's <= 60 min, with room for a
+# busy machine), the schedules run over it. Rounds of 8 cells
+# (one size per round) for throughput. The planner's tracker demonstrates the first 160 episodes and one
+# round in every 3 after them, cloned as in matd3: each demonstration is a layout the actors have not seen.
+# The noise decays over 1,500 of the schedule's 3,000 episodes, the learning rates from episode 1,500, the
+# training evaluations every 48 episodes over 60 (10 on each of six sizes of the range).
+GENERAL = dataclasses.replace(MATD3, arch="entity", num_envs=8, demo_episodes=160, demo_every_rounds=3, demo_policy="planner",
+                              episodes=3000, max_minutes=45.0, schedule_over_budget=True, noise_decay_episodes=1500,
+                              lr_decay_start=1500, eval_every_episodes=48, eval_episodes=60)
+
+PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3, "general": GENERAL}
+
+NETWORK_FIELDS = ("algo", "arch", "actor_hidden", "critic_hidden", "entity_width", "entity_heads", "share_weights", "critic_input")
+"""The fields that shape a learner's networks: a run started from another's (``--init``) takes them from it."""
+INIT_OVERRIDES: Mapping[str, Any] = MappingProxyType({
+    # A run that starts from a policy that already welds needs no scripted episodes to show it how (and so
+    # nothing to clone).
+    "demo_episodes": 0,
+    "demo_every_rounds": 0,
+    "demo_bc_weight": 0.0,
+})
+"""What ``--init`` changes in the preset unless the flag is given (docs/learner.md, "Fine-tuning")."""
 """Named presets selectable with ``weldcell train --preset``."""
 
 # The task options of the training env only (weldcell.config.TaskConfig fields); the evaluation env,
@@ -485,7 +514,8 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
     "clearance_margin_m": 0.05,
 })
 
-TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": MATD3_TRAIN_TASK}
+TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": MATD3_TRAIN_TASK,
+                                                      "general": MATD3_TRAIN_TASK}
 """Each preset's training-only task options. ``weldcell train`` builds the training task from the user's
 task flags and these, for every option the user did not give (an explicit flag wins); the evaluation task
 is the user's task flags alone. The learner itself (``agents.trainer.Trainer``) takes both tasks built."""
@@ -574,7 +604,7 @@ def train_task_options(preset: str, given: dict[str, Any]) -> dict[str, Any]:
 
 
 __all__ = [
-    "TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "DEFAULT_PRESET", "get_preset",
+    "TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "GENERAL", "DEFAULT_PRESET", "get_preset",
     "TRAIN_TASK_OVERRIDES", "WEIGHT_RELATIVE_TRAIN_TASK", "train_task_options", "weight_factors", "weight_factor_formula",
     "EXECUTION_FIELDS",
 ]
