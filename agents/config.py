@@ -447,6 +447,7 @@ GENERAL = dataclasses.replace(MATD3, arch="entity", num_envs=8, demo_episodes=16
                               lr_decay_start=1500, eval_every_episodes=48, eval_episodes=60)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3, "general": GENERAL}
+"""Named presets selectable with ``weldcell train --preset``."""
 
 NETWORK_FIELDS = ("algo", "arch", "actor_hidden", "critic_hidden", "entity_width", "entity_heads", "share_weights", "critic_input")
 """The fields that shape a learner's networks: a run started from another's (``--init``) takes them from it."""
@@ -458,7 +459,6 @@ INIT_OVERRIDES: Mapping[str, Any] = MappingProxyType({
     "demo_bc_weight": 0.0,
 })
 """What ``--init`` changes in the preset unless the flag is given (docs/learner.md, "Fine-tuning")."""
-"""Named presets selectable with ``weldcell train --preset``."""
 
 # The task options of the training env only (weldcell.config.TaskConfig fields); the evaluation env,
 # which picks the best checkpoint, and every reported metric use the task as the user gave it.

@@ -93,10 +93,6 @@ class CellSizes:
             self._envs[key] = weldcell.vector_env(f"random:{n},{m},{k}", num_envs=b, autoreset_mode="disabled", seed=self.seed, **options)
         return self._envs[key]
 
-    def source(self, size: tuple[int, int, int]) -> Layout:
-        """The unpadded layout of a cell of ``size``."""
-        return Layout(*size)
-
     def agents(self) -> list[str]:
         """The robot names of a padded row, robot_0 .. robot_{N-1} (every generated cell names its robots so)."""
         return [f"robot_{i}" for i in range(self.layout.n_robots)]

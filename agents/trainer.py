@@ -618,7 +618,7 @@ class Trainer:
             return _NO_PADDING
         size = self.sizes.size_of_round(self.episode)
         self.env = self.sizes.env(size)
-        return _Padding(self.sizes.source(size), self.sizes.layout)
+        return _Padding(Layout(*size), self.sizes.layout)
 
     def _sample(self):
         # Line 11 sits inside the agent loop: with sample_per_agent a minibatch per robot, stacked (one index draw).

@@ -132,9 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from agents.policy import load_policy
-    from agents.shipped import SHIPPED, shipped_path
+    from agents.shipped import checkpoint_path
 
-    checkpoint = str(shipped_path(args.checkpoint)) if args.checkpoint in SHIPPED else args.checkpoint
+    checkpoint = str(checkpoint_path(args.checkpoint))
     policy = load_policy(checkpoint, device="cpu")
     args.out.mkdir(parents=True, exist_ok=True)
     zero = zero_shot(policy, args.layouts, args.planner_max_arcs) if args.part in ("zero-shot", "all") else []

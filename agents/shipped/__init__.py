@@ -9,6 +9,7 @@ replay buffer) beside a JSON file that says how it was trained and what it measu
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from weldcell.errors import CheckpointError
@@ -16,6 +17,11 @@ from weldcell.errors import CheckpointError
 HERE = Path(__file__).resolve().parent
 SHIPPED = ("general",)
 """The names of the shipped policies."""
+
+
+def checkpoint_path(name_or_path: str | os.PathLike) -> Path:
+    """A shipped policy's checkpoint when ``name_or_path`` names one (``general``), else the path as given."""
+    return shipped_path(name_or_path) if name_or_path in SHIPPED else Path(name_or_path)
 
 
 def shipped_path(name: str) -> Path:

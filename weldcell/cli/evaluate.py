@@ -82,10 +82,10 @@ def load_any_policy(checkpoint: Path | None, policy: str | None, device: str = "
 
     A shipped policy is a checkpoint inside the package; its default scene is ``paper`` (its training
     scene is a distribution of generated layouts)."""
-    from agents.shipped import SHIPPED, shipped_path
+    from agents.shipped import SHIPPED, checkpoint_path
 
     if policy in SHIPPED:
-        loaded, _, task, _ = load_any_policy(shipped_path(policy), None, device, seed)
+        loaded, _, task, _ = load_any_policy(checkpoint_path(policy), None, device, seed)
         return loaded, policy, task, "paper"
     if checkpoint is not None:
         from agents.checkpoint import load_checkpoint

@@ -98,7 +98,7 @@ def seed_type(text: str) -> int:
 
 def seed_list_type(text: str) -> list[int]:
     """argparse type: seeds as ``10000-10199``, ``3,5,8`` or ``0-9,20`` (ranges include both ends), in order, without repeats."""
-    seeds: list[int] = []
+    seeds: dict[int, None] = {}  # ordered and unique, with constant-time membership (a range may hold a million)
     for part in text.split(","):
         lo, _, hi = part.strip().partition("-")
         try:
@@ -107,8 +107,8 @@ def seed_list_type(text: str) -> list[int]:
             raise argparse.ArgumentTypeError(f"{text!r}: write seeds as 10000-10199, 3,5,8 or 0-9,20") from None
         if not 0 <= first <= last <= SEED_MAX:
             raise argparse.ArgumentTypeError(f"{part.strip()!r}: give low-high seeds in 0..{SEED_MAX}")
-        seeds += [s for s in range(first, last + 1) if s not in seeds]
-    return seeds
+        seeds.update(dict.fromkeys(range(first, last + 1)))
+    return list(seeds)
 
 
 def _flag_type(kind: Any, flag: str) -> Any:

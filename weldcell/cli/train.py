@@ -204,11 +204,10 @@ def make_trainer(args: argparse.Namespace, log=print):
 def load_init(init: str) -> dict:
     """The checkpoint of ``--init``: a shipped policy by name (general) or a .pt file or run folder, with ``"source"`` set."""
     from agents.checkpoint import load_checkpoint
-    from agents.shipped import SHIPPED, shipped_path
+    from agents.shipped import SHIPPED, checkpoint_path
 
-    path = shipped_path(init) if init in SHIPPED else Path(init)
-    payload = load_checkpoint(path, map_location="cpu")
-    payload["source"] = init if init in SHIPPED else str(path)
+    payload = load_checkpoint(checkpoint_path(init), map_location="cpu")
+    payload["source"] = init if init in SHIPPED else str(checkpoint_path(init))
     return payload
 
 
