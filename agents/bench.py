@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 
-def update_throughput(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2, seconds: float = 10.0, n_arcs: int | None = None) -> float:
-    """MADDPG updates per second at ``config.batch_size`` (random data, torch's current thread count).
+def _update_step(config: Any, n_agents: int, obs_dim: int, act_dim: int, n_arcs: int | None) -> Callable[[], None]:
+    """One sampled minibatch and one :meth:`agents.maddpg.MADDPG.update` per call, on random data (warmed up).
 
     Minibatches are drawn as in training (one index tensor per update; one
     minibatch per robot where the config says so).
@@ -44,35 +44,60 @@ def update_throughput(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2
                      rng.normal(size=(rows, n_agents)).astype(np.float32), rng.normal(size=(rows, n_agents, obs_dim)).astype(np.float32),
                      np.zeros(rows), np.zeros(rows))
     minibatches = n_agents if config.sample_per_agent else None
+
+    def step() -> None:
+        learner.update(buffer.sample(config.batch_size, minibatches=minibatches))
+
     for _ in range(10):  # warm up the allocator
-        learner.update(buffer.sample(config.batch_size, minibatches=minibatches))
+        step()
+    return step
+
+
+def _rate(step: Callable[[], None], seconds: float, at_least: int = 3) -> float:
+    """Calls of ``step`` per second over about ``seconds`` (and at least ``at_least`` calls)."""
     done, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        learner.update(buffer.sample(config.batch_size, minibatches=minibatches))
+    while done < at_least or time.perf_counter() - start < seconds:
+        step()
         done += 1
     return done / (time.perf_counter() - start)
 
 
-def update_floor_rows(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2, seconds: float = 10.0,
-                      batch_sizes: tuple[int, ...] = (128, 256, 1024), n_arcs: int | None = None) -> list[dict[str, float]]:
-    """Per batch size: updates/s, the update's GFLOP, the best bmm rate on its layer shapes, and time / floor.
+def update_throughput(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2, seconds: float = 10.0, n_arcs: int | None = None) -> float:
+    """MADDPG updates per second at ``config.batch_size`` (random data, torch's current thread count)."""
+    return _rate(_update_step(config, n_agents, obs_dim, act_dim, n_arcs), seconds)
 
-    The matmul rate is measured right after the updates, in the same process
-    and with the same threads, so the ratio does not depend on the machine's speed that minute.
+
+def update_floor_rows(config: Any, n_agents: int, obs_dim: int, act_dim: int = 2, seconds: float = 10.0,
+                      batch_sizes: tuple[int, ...] = (128, 256, 1024), n_arcs: int | None = None, rounds: int = 5) -> list[dict[str, Any]]:
+    """Per batch size: updates/s, the update's GFLOP, the bmm rate on its layer shapes, and time / floor.
+
+    The updates are timed in ``rounds`` rounds of ``seconds / rounds``, each followed by the best bmm
+    rate on the update's layer shapes in the same process and threads; a round's ratio sets its
+    update time against the floor at the rate measured right after it, and the row gives the medians
+    (``floor_ratio``) and the spread (``floor_ratio_range``). On a shared VM the machine's matmul rate
+    moved 40 % between rounds a minute apart (101-169 GFLOP/s), so one long timing and one rate measured
+    after it compared two different machines.
     """
     from agents.flops import layer_shapes, matmul_rate, update_flops
 
-    rows = []
+    rows: list[dict[str, Any]] = []
     for batch in batch_sizes:
         cfg = dataclasses.replace(config, batch_size=batch, buffer_size=max(config.buffer_size, batch))
-        rate = update_throughput(cfg, n_agents, obs_dim, act_dim, seconds=seconds, n_arcs=n_arcs)
+        step = _update_step(cfg, n_agents, obs_dim, act_dim, n_arcs)
         if cfg.arch != "mlp":  # the floor counts the MLPs' batched products; the entity networks have no such count yet
-            rows.append({"batch": batch, "updates_per_s": rate, "gflop": None, "matmul_gflops": None, "floor_ratio": None})
+            rows.append({"batch": batch, "updates_per_s": _rate(step, seconds), "gflop": None, "matmul_gflops": None,
+                         "floor_ratio": None, "floor_ratio_range": None})
             continue
         flops = update_flops(cfg, n_agents, obs_dim, act_dim, n_arcs)
-        peak = matmul_rate(layer_shapes(cfg, n_agents, obs_dim, act_dim, n_arcs))
-        rows.append({"batch": batch, "updates_per_s": rate, "gflop": flops / 1e9, "matmul_gflops": peak / 1e9,
-                     "floor_ratio": (1.0 / rate) / (flops / peak)})
+        shapes = layer_shapes(cfg, n_agents, obs_dim, act_dim, n_arcs)
+        rates, peaks = [], []
+        for _ in range(rounds):
+            rates.append(_rate(step, seconds / rounds))
+            peaks.append(matmul_rate(shapes, seconds=0.1))
+        ratios = [peak / (rate * flops) for rate, peak in zip(rates, peaks)]  # (1 / rate) / (flops / peak)
+        rows.append({"batch": batch, "updates_per_s": float(np.median(rates)), "gflop": flops / 1e9,
+                     "matmul_gflops": float(np.median(peaks)) / 1e9, "floor_ratio": float(np.median(ratios)),
+                     "floor_ratio_range": (min(ratios), max(ratios))})
     return rows
 
 
@@ -91,7 +116,7 @@ def training_throughput(config: Any, scene: str, episodes: int = 20) -> tuple[fl
 
 def learner_bench(
     preset: str | None = None, scene: str = "paper", seconds: float = 10.0, episodes: int = 20, out: Callable[[str], None] = print,
-    torch_threads: tuple[int, ...] = (1, 2), arch: str | None = None,
+    torch_threads: tuple[int, ...] = (1, 2), arch: str | None = None, rounds: int = 5,
 ) -> None:
     """Print updates/s and the time over the arithmetic floor at batch 128, 256 and 1024 for each torch
     thread count, then a short training run's env steps/s and updates/s.
@@ -115,14 +140,17 @@ def learner_bench(
     env.close()
     out(f"machine: {machine_line()}; torch {torch.__version__}, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}")
     out(f"scene {scene}: {n} robots, obs_dim {obs_dim}; preset {preset} ({config.algo}, {config.arch} networks)")
-    out("threads  batch  updates/s  GFLOP/update  bmm GFLOP/s  time / arithmetic floor")
+    out(f"medians of {rounds} rounds, each timed against the bmm rate measured right after it")
+    out("threads  batch  updates/s  GFLOP/update  bmm GFLOP/s  time / arithmetic floor (rounds' range)")
     for threads in torch_threads:
         torch.set_num_threads(threads)
-        for row in update_floor_rows(config, n, obs_dim, seconds=seconds, n_arcs=n_arcs):
+        for row in update_floor_rows(config, n, obs_dim, seconds=seconds, n_arcs=n_arcs, rounds=rounds):
             if row["floor_ratio"] is None:
                 out(f"{threads:7d}  {row['batch']:5d}  {row['updates_per_s']:9.1f}  {'-':>12}  {'-':>11}  - (counted for the mlp networks only)")
                 continue
-            out(f"{threads:7d}  {row['batch']:5d}  {row['updates_per_s']:9.1f}  {row['gflop']:12.2f}  {row['matmul_gflops']:11.0f}  {row['floor_ratio']:.2f}x")
+            low, high = row["floor_ratio_range"]
+            out(f"{threads:7d}  {row['batch']:5d}  {row['updates_per_s']:9.1f}  {row['gflop']:12.2f}  {row['matmul_gflops']:11.0f}  "
+                f"{row['floor_ratio']:.2f}x ({low:.2f}-{high:.2f})")
     torch.set_num_threads(resolve_threads(config.torch_threads))
     if episodes > 0:
         steps, updates = training_throughput(config, scene, episodes)

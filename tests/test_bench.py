@@ -291,9 +291,10 @@ def test_update_floor_rows_measure_a_ratio_above_one():
     from agents.bench import update_floor_rows
     from agents.config import get_preset
 
-    (row,) = update_floor_rows(get_preset("fast"), n_agents=3, obs_dim=20, seconds=0.05, batch_sizes=(64,))
-    # Elementwise work, Adam and sampling come on top of the products: never below the floor.
-    assert row["batch"] == 64 and row["floor_ratio"] > 1.0 and row["gflop"] > 0
+    (row,) = update_floor_rows(get_preset("fast"), n_agents=3, obs_dim=20, seconds=0.05, batch_sizes=(64,), rounds=3)
+    # Elementwise work, Adam and sampling come on top of the products: never below the floor, in any round.
+    low, high = row["floor_ratio_range"]
+    assert row["batch"] == 64 and 1.0 < low <= row["floor_ratio"] <= high and row["gflop"] > 0
 
 
 def test_benchmarks_never_import_agents():
@@ -356,3 +357,21 @@ def test_pre_drawn_batched_actions_fill_the_single_action_space():
     actions = common.vector_actions(Batch, seed=0)
     assert actions.shape == (common.ACTION_POOL, 3, 2, 2) and actions.dtype == np.float32
     assert actions.min() >= -1 and actions.max() <= 1 and actions.std() > 0.5
+
+
+def test_cli_bench_learner_prints_each_batch_against_its_floor(capsys):
+    from weldcell.cli import main
+
+    assert main(["bench", "learner", "--seconds", "0.05", "--rounds", "2", "--torch-threads", "1", "--episodes", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "medians of 2 rounds" in out
+    rows = [line.split() for line in out.splitlines() if line.split()[:1] == ["1"]]
+    assert [row[1] for row in rows] == ["128", "256", "1024"]
+    assert all(row[5].endswith("x") and float(row[5][:-1]) > 1.0 for row in rows)  # never below the floor
+
+
+def test_cli_bench_learner_rejects_zero_rounds(capsys):
+    from weldcell.cli import main
+
+    assert main(["bench", "learner", "--rounds", "0"]) == 2
+    assert "--rounds at least 1" in capsys.readouterr().err

@@ -136,6 +136,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     learner.add_argument("--arch", choices=ARCHS, default=None, help="networks to time (default: the preset's)")
     _scene(learner)
     learner.add_argument("--seconds", type=finite_float, default=10.0, help="seconds of updates per batch size (default: %(default)s)")
+    learner.add_argument("--rounds", type=int, default=5,
+                         help="rounds the updates of each batch size are split into, each set against the bmm rate right after it (default: %(default)s)")
     learner.add_argument("--episodes", type=int, default=20, help="episodes of the training run; 0 skips it (default: %(default)s)")
     learner.add_argument(
         "--torch-threads", type=_batch_sizes, default=(1, 2), metavar="T,T,...",
@@ -239,7 +241,7 @@ def _planner(args: argparse.Namespace) -> int:
 def _learner(args: argparse.Namespace) -> int:
     from agents.bench import learner_bench  # the CLI is the layer that may import agents/
 
-    if args.seconds <= 0 or args.episodes < 0:
-        raise OptionError("--seconds must be positive and --episodes at least 0")
-    learner_bench(args.preset, args.scene, args.seconds, args.episodes, torch_threads=args.torch_threads, arch=args.arch)
+    if args.seconds <= 0 or args.episodes < 0 or args.rounds < 1:
+        raise OptionError("--seconds must be positive, --episodes at least 0 and --rounds at least 1")
+    learner_bench(args.preset, args.scene, args.seconds, args.episodes, torch_threads=args.torch_threads, arch=args.arch, rounds=args.rounds)
     return 0
