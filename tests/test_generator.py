@@ -129,3 +129,52 @@ def test_layouts_train_on_their_seeds_and_evaluate_on_the_held_out_ones():
         env.reset(options={"layout_seeds": [10]})
     with pytest.raises(OptionError, match="layout seeds are for random: scenes"):
         weldcell.vector_env("paper", num_envs=1).reset(options={"layout_seeds": [3]})
+
+
+def _blocked_ways(scene, robot_radius_m: float) -> int:
+    """Robots whose straight way to their nearest seam start crosses an obstacle grown by their radius."""
+    starts = np.array([arc.start for arc in scene.arcs])
+    centers = np.array([o.center for o in scene.obstacles]).reshape(-1, 2)
+    grown = np.array([o.radius_m for o in scene.obstacles]) + robot_radius_m
+    blocked = 0
+    for robot in scene.robots:
+        p = np.asarray(robot.start)
+        target = starts[np.argmin(np.linalg.norm(starts - p, axis=1))]
+        blocked += bool(np.any(segment_clearance(p, target, centers, grown) < 0))
+    return blocked
+
+
+def test_obstacle_in_way_blocks_a_robots_way_and_keeps_every_other_rule(tmp_path):
+    from weldcell.generator import random_scene
+
+    cfg = GeneratorConfig(obstacle_in_way=1.0)
+    uniform = [_blocked_ways(random_scene(3, 4, 2, seed=s), cfg.robot_radius_m) for s in range(20)]
+    for seed in range(20):
+        path = write_scene(generate_scene(3, 4, 2, seed, cfg), tmp_path / f"blocked{seed}.xml")
+        scene = load_scene(path)  # the convention's checks
+        assert _blocked_ways(scene, cfg.robot_radius_m) >= 1, seed
+        plan = plan_scene(scene)  # every start still reachable at the planner's margin
+        assert not plan.notes
+        assert sorted(a for arcs in plan.assignment().values() for a in arcs) == sorted(a.name for a in scene.arcs)
+        centers = np.array([o.center for o in scene.obstacles])
+        grown = np.array([o.radius_m for o in scene.obstacles]) + cfg.robot_radius_m
+        for arc in scene.arcs:
+            assert np.all(segment_clearance(arc.start, arc.end, centers, grown) >= cfg.clearance_m - 1e-9)
+        for robot in scene.robots:
+            assert np.all(np.linalg.norm(centers - np.asarray(robot.start), axis=1) >= grown + cfg.clearance_m - 1e-9)
+    assert sum(b >= 1 for b in uniform) < 20  # the uniform draw leaves some ways open: the option changes the layouts
+    # 0 (the default) draws the same layouts as before the option: the held-out seeds are unchanged.
+    assert generate_scene(3, 4, 2, 5, GeneratorConfig(obstacle_in_way=0.0)).to_xml() == generate_scene(3, 4, 2, 5).to_xml()
+    # No obstacle to move: the option changes nothing.
+    assert generate_scene(2, 3, 0, 5, cfg).to_xml() == generate_scene(2, 3, 0, 5).to_xml()
+
+
+def test_obstacles_in_the_way_reaches_every_reset_of_a_random_scene():
+    import weldcell
+
+    env = weldcell.vector_env("random:3,4,2", num_envs=4, obstacles_in_the_way=1.0)
+    env.reset(seed=0)
+    assert all(_blocked_ways(scene, 0.01) >= 1 for scene in env.cells.scenes)
+    env.close()
+    with pytest.raises(OptionError, match=r"obstacles_in_the_way=1.5: must be a share in \[0, 1\]"):
+        weldcell.vector_env("random:3,4,2", num_envs=1, obstacles_in_the_way=1.5)

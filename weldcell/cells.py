@@ -217,12 +217,14 @@ class WeldCells:
             raise OptionError(f"layout seeds are for random: scenes, one per cell reset ({cells.size}); got "
                               f"{len(layout_seeds)} for {'a random' if self.random_layout else 'a fixed'} scene")
         if self.random_layout is not None:
-            from weldcell.generator import TRAIN_LAYOUT_SEEDS, random_scene
+            from weldcell.generator import TRAIN_LAYOUT_SEEDS, GeneratorConfig, random_scene
+
+            generator = GeneratorConfig(obstacle_in_way=float(self.config.obstacles_in_the_way))
 
             for i, b in enumerate(cells.tolist()):
                 seed = (int(self.rngs[b].randint(TRAIN_LAYOUT_SEEDS.start, TRAIN_LAYOUT_SEEDS.stop)) if layout_seeds is None
                         else int(layout_seeds[i]))
-                scene = random_scene(*self.random_layout, seed=seed)
+                scene = random_scene(*self.random_layout, seed=seed, config=generator)
                 self.physics.adopt_layout(b, scene)
                 self._read_layout(b, scene)
             self._layout_changed()

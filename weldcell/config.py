@@ -68,6 +68,11 @@ class TaskConfig:
     paper's reading, free robots race for the last arc and the loser runs into the winner as it captures."""
     velocity_limit_mps: float = 1.0
     """Per-axis speed limit of eq. (1)."""
+    obstacles_in_the_way: float = 0.0
+    """For ``random:`` scenes: the share of drawn layouts in which one obstacle is moved across a robot's straight way
+    to its nearest seam start (``weldcell.generator.GeneratorConfig.obstacle_in_way``); 0 draws the generator's own
+    layouts, which every evaluation and the held-out seeds use. A training option: the uniform draw seldom blocks a
+    way, as ``paper``'s obstacles do, and a policy trained on it drives straight into them."""
     team_reward: bool = False
     """Return one scalar reward per step, the sum of the robots' eq. (2) rewards (for single-agent dm_env users,
     e.g. Shimmy's DmControlCompatibilityV0); False returns the (n,) per-robot rewards."""
@@ -98,6 +103,8 @@ class TaskConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise OptionError(f"{name}={_plain(value)}: must be a positive number")
+        if not (isinstance(self.obstacles_in_the_way, (int, float)) and 0.0 <= self.obstacles_in_the_way <= 1.0):
+            raise OptionError(f"obstacles_in_the_way={_plain(self.obstacles_in_the_way)}: must be a share in [0, 1] (0 draws uniform layouts)")
         for name, term in (("distance_potential_gamma", "r_d"), ("welding_reward_sharing", "r_w")):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):

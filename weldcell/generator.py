@@ -74,6 +74,11 @@ class GeneratorConfig:
     """Obstacle margin under which reachability is checked (the reference planner's default)."""
     tries: int = 2000
     """Attempts to place each object before the layout is drawn again."""
+    obstacle_in_way: float = 0.0
+    """Share of layouts (with obstacles) in which one obstacle is moved across a robot's straight way to its nearest
+    seam start, as on ``paper``, where an obstacle sits on robot_1's way to arc 2; 0 keeps the uniform placement
+    (and the layouts of every seed as they were). For training distributions (``TaskConfig.obstacles_in_the_way``):
+    the uniform draw seldom blocks a way, so a policy trained on it drives straight into such an obstacle."""
     layouts: int = 50
     """Layouts drawn before giving up with an error."""
 
@@ -172,6 +177,8 @@ def generate_scene(
     rng = np.random.default_rng(seed)
     for _ in range(cfg.layouts):
         layout = _draw_layout(rng, n_robots, n_arcs, n_obstacles, cfg)
+        if layout is not None and n_obstacles and cfg.obstacle_in_way > 0.0 and rng.random() < cfg.obstacle_in_way:
+            layout = _block_a_way(rng, *layout, cfg)
         if layout is not None and _reachable(*layout, cfg):
             return _build_spec(*layout, cfg, name=f"weldcell_random_{n_robots}_{n_arcs}_{n_obstacles}_seed{seed}")
     raise OptionError(
@@ -304,6 +311,40 @@ def _draw_layout(rng: np.random.Generator, n: int, m: int, k: int, cfg: Generato
         else:
             return None
     return np.array(robots), np.array(starts), np.array(ends), centers_a, np.array(radii, float)
+
+
+def _block_a_way(rng: np.random.Generator, robots, starts, ends, centers, radii, cfg: GeneratorConfig):
+    """The layout with one obstacle moved across a robot's straight way to its nearest seam start, or None.
+
+    The new centre lies on that way, at least the obstacle's keep-out from both ends, offset sideways by up
+    to half its radius, so the straight line crosses the obstacle; every other rule of :func:`_draw_layout`
+    still holds (workspace, gaps between obstacles, seams' and starts' clearance).
+    """
+    rr = cfg.robot_radius_m
+    keep_out = radii + rr + cfg.clearance_m
+    for _ in range(cfg.tries // 10):
+        robot, obstacle = robots[rng.integers(len(robots))], int(rng.integers(len(radii)))
+        target = starts[np.argmin(np.linalg.norm(starts - robot, axis=1))]
+        way = target - robot
+        length, keep = float(np.linalg.norm(way)), float(keep_out[obstacle])
+        if length < 2.0 * keep:
+            continue
+        along, side = way / length, np.array([-way[1], way[0]]) / length
+        c = _round(robot + rng.uniform(keep, length - keep) * along + rng.uniform(-0.5, 0.5) * radii[obstacle] * side)
+        lim = WORKSPACE_HALF_M - radii[obstacle] - 2 * (rr + cfg.clearance_m)
+        others = np.arange(len(radii)) != obstacle
+        if np.any(np.abs(c) > lim):
+            continue
+        if np.any(np.linalg.norm(centers[others] - c, axis=1) < radii[others] + radii[obstacle] + cfg.obstacle_gap_m):
+            continue
+        if np.any(np.linalg.norm(robots - c, axis=1) < keep):
+            continue
+        if any(segment_clearance(a, b, c[None], keep_out[obstacle : obstacle + 1])[0] < 0 for a, b in zip(starts, ends)):
+            continue
+        moved = centers.copy()
+        moved[obstacle] = c
+        return robots, starts, ends, moved, radii
+    return None
 
 
 def _round(x: np.ndarray) -> np.ndarray:
