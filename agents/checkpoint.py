@@ -40,6 +40,14 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
     return path
 
 
+def run_dir_of(path: str | os.PathLike) -> Path:
+    """The run folder a checkpoint belongs to: RUN_DIR for RUN_DIR/checkpoints/NAME.pt, a run folder itself, else the file's folder."""
+    path = Path(path)
+    if path.is_dir():
+        return path
+    return path.parent.parent if path.parent.name == "checkpoints" else path.parent
+
+
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read a checkpoint; any problem is one CheckpointError line naming the file and the fix."""
     path = Path(path)

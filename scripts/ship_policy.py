@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--measured", type=Path, default=None, help="scripts/general_policy.py's general.json")
     args = parser.parse_args(argv)
 
-    from agents.checkpoint import load_checkpoint, save_checkpoint
+    from agents.checkpoint import load_checkpoint, run_dir_of, save_checkpoint
     from agents.shipped import HERE
 
     payload = load_checkpoint(args.checkpoint)
@@ -39,8 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     shipped["learner"] = keep
     shipped["progress"] = {k: payload["progress"][k] for k in ("episode", "env_steps", "wall_s") if k in payload["progress"]}
     out = save_checkpoint(HERE / f"{args.name}.pt", shipped)
-    run_dir = args.checkpoint.parent.parent if args.checkpoint.parent.name == "checkpoints" else args.checkpoint.parent
-    config_path = run_dir / "config.json"
+    config_path = run_dir_of(args.checkpoint) / "config.json"
     info = {
         "name": args.name,
         "from": str(args.checkpoint),

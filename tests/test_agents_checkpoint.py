@@ -139,3 +139,12 @@ def test_an_entity_checkpoint_without_its_arcs_is_refused_by_name(tmp_path):
     path = save_checkpoint(tmp_path / "c.pt", {**_payload(learner), "config": config.to_dict(), "obs_dim": 6 + 7 + 6})
     with pytest.raises(CheckpointError, match=r"c\.pt: an entity policy's checkpoint without the scene's number of arcs"):
         load_policy(path, device="cpu")
+
+
+def test_run_dir_of_a_checkpoint(tmp_path):
+    from agents.checkpoint import run_dir_of
+
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    assert run_dir_of(tmp_path / "run" / "checkpoints" / "best.pt") == tmp_path / "run"
+    assert run_dir_of(tmp_path / "run") == tmp_path / "run"  # a run folder is its own
+    assert run_dir_of(tmp_path / "elsewhere" / "policy.pt") == tmp_path / "elsewhere"

@@ -176,5 +176,5 @@ def test_obstacles_in_the_way_reaches_every_reset_of_a_random_scene():
     env.reset(seed=0)
     assert all(_blocked_ways(scene, 0.01) >= 1 for scene in env.cells.scenes)
     env.close()
-    with pytest.raises(OptionError, match=r"obstacles_in_the_way=1.5: must be a share in \[0, 1\]"):
+    with pytest.raises(OptionError, match=r"obstacles_in_the_way=1.5: must be a number in \[0, 1\] \(0 draws uniform layouts\)"):
         weldcell.vector_env("random:3,4,2", num_envs=1, obstacles_in_the_way=1.5)

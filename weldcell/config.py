@@ -103,12 +103,11 @@ class TaskConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise OptionError(f"{name}={_plain(value)}: must be a positive number")
-        if not (isinstance(self.obstacles_in_the_way, (int, float)) and 0.0 <= self.obstacles_in_the_way <= 1.0):
-            raise OptionError(f"obstacles_in_the_way={_plain(self.obstacles_in_the_way)}: must be a share in [0, 1] (0 draws uniform layouts)")
-        for name, term in (("distance_potential_gamma", "r_d"), ("welding_reward_sharing", "r_w")):
+        for name, zero in (("distance_potential_gamma", "0 is the paper's r_d"), ("welding_reward_sharing", "0 is the paper's r_w"),
+                           ("obstacles_in_the_way", "0 draws uniform layouts")):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
-                raise OptionError(f"{name}={_plain(value)}: must be a number in [0, 1] (0 is the paper's {term})")
+                raise OptionError(f"{name}={_plain(value)}: must be a number in [0, 1] ({zero})")
         for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m", "welder_clearance_margin_m", "collision_penalty_scale",
                      "idle_motion_penalty"):
             value = getattr(self, name)

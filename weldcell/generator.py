@@ -269,10 +269,9 @@ def _draw_layout(rng: np.random.Generator, n: int, m: int, k: int, cfg: Generato
     for _ in range(k):
         for _ in range(cfg.tries):
             r = round(float(rng.uniform(*cfg.obstacle_radius_m)), 3)
-            # Keep a robot-sized passage to the walls, so obstacles never seal off a corner.
-            lim = WORKSPACE_HALF_M - r - 2 * (rr + cfg.clearance_m)
+            lim = _obstacle_limit(r, cfg)
             c = _round(rng.uniform(-lim, lim, 2))
-            if all(np.linalg.norm(c - c2) >= r + r2 + cfg.obstacle_gap_m for c2, r2 in zip(centers, radii)):
+            if _apart_from_obstacles(c, r, centers, radii, cfg):
                 centers.append(c)
                 radii.append(r)
                 break
@@ -331,11 +330,10 @@ def _block_a_way(rng: np.random.Generator, robots, starts, ends, centers, radii,
             continue
         along, side = way / length, np.array([-way[1], way[0]]) / length
         c = _round(robot + rng.uniform(keep, length - keep) * along + rng.uniform(-0.5, 0.5) * radii[obstacle] * side)
-        lim = WORKSPACE_HALF_M - radii[obstacle] - 2 * (rr + cfg.clearance_m)
         others = np.arange(len(radii)) != obstacle
-        if np.any(np.abs(c) > lim):
+        if np.any(np.abs(c) > _obstacle_limit(radii[obstacle], cfg)):
             continue
-        if np.any(np.linalg.norm(centers[others] - c, axis=1) < radii[others] + radii[obstacle] + cfg.obstacle_gap_m):
+        if not _apart_from_obstacles(c, radii[obstacle], centers[others], radii[others], cfg):
             continue
         if np.any(np.linalg.norm(robots - c, axis=1) < keep):
             continue
@@ -345,6 +343,17 @@ def _block_a_way(rng: np.random.Generator, robots, starts, ends, centers, radii,
         moved[obstacle] = c
         return robots, starts, ends, moved, radii
     return None
+
+
+def _obstacle_limit(radius: float, cfg: GeneratorConfig) -> float:
+    """How far from the workspace's centre (per axis) an obstacle's centre may lie: a robot-sized passage to
+    the walls stays, so obstacles never seal off a corner."""
+    return WORKSPACE_HALF_M - radius - 2 * (cfg.robot_radius_m + cfg.clearance_m)
+
+
+def _apart_from_obstacles(c: np.ndarray, radius: float, centers, radii, cfg: GeneratorConfig) -> bool:
+    """An obstacle at ``c`` keeps the generator's gap from every obstacle of ``centers``/``radii``, so robots pass between."""
+    return all(np.linalg.norm(c - c2) >= radius + r2 + cfg.obstacle_gap_m for c2, r2 in zip(centers, radii))
 
 
 def _round(x: np.ndarray) -> np.ndarray:

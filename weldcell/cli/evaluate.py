@@ -102,7 +102,9 @@ def load_any_policy(checkpoint: Path | None, policy: str | None, device: str = "
 
 def default_output(checkpoint: Path | None, policy: str | None, scene: str) -> Path:
     if checkpoint is not None:
-        run_dir = checkpoint if checkpoint.is_dir() else checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent
+        from agents.checkpoint import run_dir_of  # the CLI may import agents/
+
+        run_dir = run_dir_of(checkpoint)
         tag = "best" if checkpoint.is_dir() else checkpoint.stem
         return run_dir / f"eval_{tag}_{scene_stem(scene)}.json"
     return Path("runs") / "eval" / f"{policy}_{scene_stem(scene)}.json"

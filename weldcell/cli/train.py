@@ -206,8 +206,9 @@ def load_init(init: str) -> dict:
     from agents.checkpoint import load_checkpoint
     from agents.shipped import SHIPPED, checkpoint_path
 
-    payload = load_checkpoint(checkpoint_path(init), map_location="cpu")
-    payload["source"] = init if init in SHIPPED else str(checkpoint_path(init))
+    path = checkpoint_path(init)
+    payload = load_checkpoint(path, map_location="cpu")
+    payload["source"] = init if init in SHIPPED else str(path)
     return payload
 
 
