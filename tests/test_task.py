@@ -191,6 +191,42 @@ def test_clearance_margin_penalises_near_contact_but_reports_exact_contact():
         weldcell.load("paper", clearance_margin_m=-0.1)
 
 
+def test_clearance_lookahead_widens_the_margin_by_the_closing_speed_on_an_obstacle():
+    # obstacle_0 (radius 0.08) at (-0.5, 0.22); robot radius 0.01: contact at <= 0.09 m. Robot 0 stands 0.16 m
+    # from its centre (0.07 m clear), moving at 0.5 m/s: straight at it, away from it, or past it (tangentially).
+    at = np.array([[-0.5, 0.22 + 0.16]])
+    cases = (((0.0, -0.5), 0.05, 0.1, -1.0),  # margin 0.05 + 0.1 s * 0.5 m/s = 0.10 m > 0.07 m
+             ((0.0, -0.5), 0.05, 0.02, 0.0),  # 0.05 + 0.02 * 0.5 = 0.06 m < 0.07 m
+             ((0.0, -0.5), 0.05, 0.0, 0.0),  # the plain 5 cm margin alone
+             ((0.0, 0.5), 0.05, 0.1, 0.0),  # moving away: no lookahead
+             ((0.5, 0.0), 0.05, 0.1, 0.0),  # passing by: no closing speed
+             ((0.0, -0.5), 0.0, 0.16, -1.0))  # the lookahead without a fixed margin: 0.16 * 0.5 = 0.08 m
+    for velocity, margin, lookahead, expected_r_c in cases:
+        env = weldcell.load("paper", clearance_margin_m=margin, clearance_lookahead_s=lookahead)
+        env.reset()
+        env.physics.set_robot_positions(at, [0])
+        env.physics.set_robot_velocities(np.array([velocity]), [0])
+        env.task.after_step(env.physics)
+        assert env.task.reward_terms["collision"][0] == expected_r_c, (velocity, margin, lookahead)
+        assert not env.task.obstacle_hit[0]  # the reported flag is the exact contact test
+    with pytest.raises(OptionError, match="clearance_lookahead_s"):
+        weldcell.load("paper", clearance_lookahead_s=-0.1)
+
+
+def test_closing_speeds_by_hand():
+    from weldcell.rewards import closing_speeds
+
+    positions = np.array([[[0.0, 0.0], [1.0, 1.0]]])  # (1 cell, 2 robots, 2)
+    velocities = np.array([[[1.0, 0.0], [0.0, -2.0]]])
+    centers = np.array([[[3.0, 0.0], [1.0, -1.0]]])  # (1 cell, 2 obstacles, 2)
+    distance = np.linalg.norm(positions[:, :, None] - centers[:, None], axis=-1)
+    # Robot 0 heads straight at obstacle 0 (1 m/s) and at 45 degrees towards obstacle 1 (1/sqrt(2));
+    # robot 1 moves away from obstacle 0's side at -2 m/s in y: towards obstacle 0 by 2 * 1/sqrt(5), straight at obstacle 1.
+    np.testing.assert_allclose(closing_speeds(positions, velocities, centers, distance),
+                               [[[1.0, 1 / np.sqrt(2)], [2 / np.sqrt(5), 2.0]]])
+    np.testing.assert_allclose(closing_speeds(positions, -velocities, centers, distance), 0.0)
+
+
 def test_welder_clearance_margin_charges_only_the_free_robot_near_a_welder():
     # Robot 1 captures arc_1 at its start (-0.6, -0.35); robot 0 then stands 0.06 m beside it (contact at 0.02 m).
     for margin, expected in ((0.0, [0.0, 0.0]), (0.05, [-1.0, 0.0]), (0.03, [0.0, 0.0])):

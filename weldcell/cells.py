@@ -433,9 +433,13 @@ class WeldCells:
             speed = np.hypot(self.velocities[..., 0], self.velocities[..., 1])
             r_d = r_d + rewards.idle_motion_reward(speed, is_welding, claimable, cfg.idle_motion_penalty, matched)
         near_obstacle, near_robot = self.obstacle_hit, self.robot_hit
-        if cfg.clearance_margin_m > 0.0:  # r_c with a safety margin; the hit flags above stay exact contacts
+        if cfg.clearance_margin_m > 0.0 or cfg.clearance_lookahead_s > 0.0:  # r_c with a safety margin; the hit flags stay exact
             margin = cfg.clearance_margin_m
-            near_obstacle = self.obstacle_hit | rewards.any_contact(prox.d_obstacle, self._obstacle_contact, margin)
+            obstacle_margin: float | np.ndarray = margin
+            if cfg.clearance_lookahead_s > 0.0:  # where the robot will be, not only where it is (10 cm a step at full speed)
+                closing = rewards.closing_speeds(positions, self.velocities, self.obstacle_centers, prox.d_obstacle)
+                obstacle_margin = margin + cfg.clearance_lookahead_s * closing
+            near_obstacle = self.obstacle_hit | rewards.any_contact(prox.d_obstacle, self._obstacle_contact, obstacle_margin)
             near_robot = self.robot_hit | rewards.any_contact(prox.d_neighbour, self._robot_contact, margin)
         if cfg.welder_clearance_margin_m > 0.0:  # a free robot keeps clear of welders, which cannot steer
             near_robot = near_robot | rewards.near_welder(prox.d_neighbour, self._robot_contact, is_welding, self.others,

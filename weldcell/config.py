@@ -36,6 +36,12 @@ class TaskConfig:
 
     A safety margin for training: the collision flags in ``info`` and every
     reported metric always use the exact contact test."""
+    clearance_lookahead_s: float = 0.0
+    """r_c's obstacle term (eq. 5) also fires where a robot, keeping its velocity, would come within clearance_margin_m of
+    an obstacle in this many seconds (the margin grows by this * its closing speed on that obstacle); 0 adds nothing.
+    A training option: at full speed a robot covers 10 cm a control step, more than a 5 cm margin, so a fixed margin
+    warns only inside the last step before contact. The collision flags in ``info`` and every reported metric use the
+    exact contact test."""
     welder_clearance_margin_m: float = 0.0
     """r_c's robot term (eq. 5) of a free robot already fires this close to a welding one (||p_i - p_j|| <= D_i + D_j +
     margin); 0 adds nothing to clearance_margin_m. A training option: a welder cannot steer, so only the free robot can
@@ -108,8 +114,8 @@ class TaskConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
                 raise OptionError(f"{name}={_plain(value)}: must be a number in [0, 1] ({zero})")
-        for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m", "welder_clearance_margin_m", "collision_penalty_scale",
-                     "idle_motion_penalty"):
+        for name in ("sensing_radius_m", "start_jitter_m", "clearance_margin_m", "clearance_lookahead_s", "welder_clearance_margin_m",
+                     "collision_penalty_scale", "idle_motion_penalty"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
                 raise OptionError(f"{name}={_plain(value)}: must be a number >= 0")

@@ -146,12 +146,22 @@ def robot_contact_distance(robot_radii: np.ndarray, others: np.ndarray) -> np.nd
     return robot_radii[..., :, None] + robot_radii[..., others]
 
 
-def touching(distance: np.ndarray, contact_distance: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    """The contact test of eq. (5): ||p_a - p_b|| <= D_a + D_b (+ margin), elementwise."""
-    return distance <= (contact_distance + margin if margin else contact_distance)
+def touching(distance: np.ndarray, contact_distance: np.ndarray, margin: float | np.ndarray = 0.0) -> np.ndarray:
+    """The contact test of eq. (5): ||p_a - p_b|| <= D_a + D_b (+ margin, a number or one per pair), elementwise."""
+    return distance <= (contact_distance + margin if np.any(margin) else contact_distance)
 
 
-def any_contact(distance: np.ndarray, contact_distance: np.ndarray, margin: float = 0.0) -> np.ndarray:
+def closing_speeds(positions: np.ndarray, velocities: np.ndarray, centers: np.ndarray, distance: np.ndarray) -> np.ndarray:
+    """(B, n, k) how fast each robot nears each centre, in m/s (0 moving away): -v_i . (p_i - c_k) / ||p_i - c_k||.
+
+    positions and velocities (B, n, 2), centers (B, k, 2), distance (B, n, k) = ||p_i - c_k||.
+    """
+    delta = positions[:, :, None, :] - centers[:, None, :, :]
+    along = np.einsum("bnkd,bnd->bnk", delta, velocities)
+    return np.maximum(0.0, -along / np.maximum(distance, 1e-9))
+
+
+def any_contact(distance: np.ndarray, contact_distance: np.ndarray, margin: float | np.ndarray = 0.0) -> np.ndarray:
     """(..., n) bool: :func:`touching` for some entry of the last axis."""
     if distance.shape[-1] == 0:
         return np.zeros(distance.shape[:-1], bool)
