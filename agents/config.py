@@ -170,6 +170,11 @@ class TrainConfig:
     """After the demo_episodes, every this-many-th round of B episodes is a demonstration round too (0: none). Over a
     distribution of layouts each demonstration shows a layout the actors have not seen, and the cloning term keeps
     rows of the demonstrator for the whole run, as DQfD (Hester et al. 2018) keeps its demonstrations."""
+    demo_relabel: bool = False
+    """In the actors' rounds too the demonstrator acts on every state, unseen by the env, and its action is the row's
+    cloning target: demo_bc_weight then pulls the actors towards it where they drive, not only along its own paths
+    (DAgger, Ross et al. 2011: labels on the learner's states remove the drift that cloning the expert's states leaves).
+    False: only demonstration rows carry a target. Needs demo_episodes > 0."""
     demo_policy: str = "planner"
     """The scripted policy of the demo_episodes (weldcell.policies.make_policy): planner (the reference plan's tracker), planner-full-speed (its tracker on the whole bounds), greedy, or fastest: of those three, the one with the higher completion and then the shorter makespan over a few clean episodes of the cell, chosen when the run starts."""
     demo_bc_weight: float = 0.0
@@ -256,6 +261,7 @@ class TrainConfig:
             "demo_every_rounds": (self.demo_every_rounds >= 0 and (self.demo_every_rounds == 0 or self.demo_episodes > 0),
                                   "a whole number >= 0, and > 0 only with --demo-episodes > 0"),
             "demo_policy": (self.demo_policy in DEMO_POLICIES, f"one of {', '.join(DEMO_POLICIES)}"),
+            "demo_relabel": (not self.demo_relabel or self.demo_episodes > 0, "True only with --demo-episodes > 0 (it labels with the demonstrator)"),
             "critic_input": (self.critic_input in CRITIC_INPUTS, f"one of {', '.join(CRITIC_INPUTS)}"),
             "arch": (self.arch in ARCHS, f"one of {', '.join(ARCHS)}"),
             "entity_width": (self.entity_width >= 1, "a whole number >= 1"),

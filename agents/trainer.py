@@ -504,6 +504,7 @@ class Trainer:
         # A round is demonstrations whole (its cells start their episodes together): one before demo_episodes,
         # then every demo_every_rounds-th.
         demo_round = self.episode < cfg.demo_episodes or (cfg.demo_every_rounds > 0 and (self.episode // B) % cfg.demo_every_rounds == 0)
+        labelled = demo_round or cfg.demo_relabel  # rows with a cloning target
         random_rows = (episodes < cfg.warmup_episodes) & cfg.warmup_random_actions & (not demo_round)
         ahead = 0.0 if schedule_episode is None else schedule_episode - self.episode  # > 0 only when the budget runs the schedules
         sigmas = np.array([self.noise.std(float(k) + ahead) for k in episodes])
@@ -524,12 +525,13 @@ class Trainer:
             next_acting = pad.robots((~self.env.welding).astype(np.float32))
             cost = pad.robots(self.env.collision_rewards.astype(np.float32))  # k3 r_c, stored beside r for the contact constraint
             # A demonstration row keeps the demonstrator's own action beside the applied one (the cloning target).
-            expert = self._expert if demo_round else np.zeros_like(applied)
+            # With demo_relabel every row does: the demonstrator's action on the state the actors reached (DAgger).
+            expert = self._expert if labelled else np.zeros_like(applied)
             if window is None:
                 self.buffer.add_batch(
                     obs[live], applied[live], reward[live], next_obs[live], terminated[live], truncated[live], acting[live], next_acting[live],
                     None, cost[live],  # a one-step row's horizon: 1
-                    np.full(int(live.sum()), float(demo_round), np.float32), expert[live],
+                    np.full(int(live.sum()), float(labelled), np.float32), expert[live],
                 )  # line 8
             else:  # n-step rows: a step is stored once its n-th successor (or its episode's end) is seen
                 # r and k3 r_c as two channels of one reward: each is summed over the horizon the same way; the
@@ -539,7 +541,7 @@ class Trainer:
                     acting, next_acting, live,
                 )
                 self.buffer.add_batch(o, a[..., : self.act_dim], both[..., 0], o2, term, trunc, act, next_act, h, both[..., 1],
-                                      np.full(len(o), float(demo_round), np.float32), a[..., self.act_dim :])
+                                      np.full(len(o), float(labelled), np.float32), a[..., self.act_dim :])
             before = self.env_steps
             self.env_steps += int(live.sum())
             due = self.env_steps // cfg.update_every_steps - before // cfg.update_every_steps
@@ -586,7 +588,9 @@ class Trainer:
         """Line 5 for every cell: observations (B, n, obs_dim) -> actions (B, n, act_dim) in [-1, 1].
 
         One actor call for the whole batch (in a ``demo_round`` the
-        demonstrator's actions instead), then the noise of each cell's episode
+        demonstrator's actions instead; with ``demo_relabel`` the demonstrator
+        acts beside the actors, its actions kept as the rows' cloning targets
+        and not applied), then the noise of each cell's episode
         (σ per cell); cells in ``random_rows`` act uniformly at random (warm-up
         with ``warmup_random_actions``). Over a range of sizes the actors read the
         rows padded (``pad``, the round's) and the noise is drawn for the largest
@@ -594,6 +598,8 @@ class Trainer:
         """
         shape = (obs.shape[0], len(self.agents), self.act_dim)
         actions = np.zeros(shape, np.float32)
+        if self.config.demo_relabel and not demo_round:  # the demonstrator's label for the same state, not applied (DAgger)
+            self._expert = pad.robots(self.demonstrator.act(obs))
         if not random_rows.all():
             if demo_round:
                 mu = self._expert = pad.robots(self.demonstrator.act(obs))

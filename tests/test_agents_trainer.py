@@ -453,6 +453,36 @@ def test_demonstration_episodes_are_the_scripted_policy_then_the_actors_take_ove
         assert float(rows[2]["path_length_m_total"]) != pytest.approx(sum(expected[2].path_length_m), rel=1e-3)
 
 
+def test_relabelled_rows_carry_the_demonstrators_action_on_the_actors_states(tmp_path, scene, monkeypatch):
+    # demo_relabel (DAgger): in the actors' episodes the demonstrator acts on every state too, unapplied, and
+    # its action is the row's cloning target; every row is then marked for the cloning term.
+    from agents import demonstrations
+
+    labels = []
+    real_act = demonstrations.Demonstrator.act
+
+    def spy(self, obs):
+        labels.append(real_act(self, obs))
+        return labels[-1]
+
+    monkeypatch.setattr(demonstrations.Demonstrator, "act", spy)
+    config = dataclasses.replace(TINY, episodes=3, demo_episodes=1, warmup_episodes=1, demo_policy="greedy", demo_relabel=True,
+                                 noise_std_start=0.0, noise_std_end=0.0, eval_every_episodes=0)
+    trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
+    trainer.train(progress=False)
+    b, rows = trainer.buffer, _rows(tmp_path / "run")
+    demo_steps = int(rows[0]["steps"])
+    assert len(b) == sum(int(row["steps"]) for row in rows) and len(labels) >= len(b)
+    np.testing.assert_array_equal(b.demo[: len(b)], 1.0)
+    np.testing.assert_allclose(b.expert[: len(b)], np.concatenate(labels)[: len(b)], atol=1e-7)  # one call per step, in order
+    acting = b.acting[demo_steps : len(b), :, None] == 1.0
+    actors = np.where(acting, b.actions[demo_steps : len(b)], 0.0)
+    labelled = np.where(acting, b.expert[demo_steps : len(b)], 0.0)
+    assert np.abs(labelled).max() > 0.5 and not np.allclose(actors, labelled, atol=1e-3)  # the actors drove, the labels are greedy's
+    with pytest.raises(OptionError, match="--demo-relabel True is out of range"):
+        dataclasses.replace(TINY, demo_relabel=True, demo_episodes=0)
+
+
 def test_demonstrations_need_a_scripted_policy_that_welds(tmp_path, scene, monkeypatch):
     with pytest.raises(OptionError, match="--demo-policy"):
         dataclasses.replace(TINY, demo_policy="random")
