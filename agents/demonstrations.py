@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents.config import DEMONSTRATORS
-from weldcell.errors import OptionError
+from weldcell.errors import OptionError, WeldcellError
 from weldcell.policies import make_policy
 from weldcell.rollout import PerCellPolicies, run_episodes
 
@@ -55,12 +55,32 @@ class Demonstrator:
         self.env, self.name = env, policy
         self.cells = PerCellPolicies(SCRIPTED[policy](), env)
 
+    def _restart_new_episodes(self) -> None:
+        started = np.flatnonzero(self.env.cells.steps == 0)  # cells whose episode begins now: plan them afresh
+        if started.size:
+            self.cells.reset(started)
+
+    def label(self, obs: np.ndarray) -> np.ndarray:
+        """Its actions (B, N, 2) on states the actors reached (``demo_relabel``); NaN for a cell it cannot act in.
+
+        The planner refuses to plan from a state where a robot touches an obstacle, which the actors reach and
+        a demonstration never does: that cell's rows get no cloning target, and its policy starts afresh at the
+        next step (a plan from the state then).
+        """
+        self._restart_new_episodes()
+        actions = np.zeros((*obs.shape[:2], 2), np.float32)
+        for b in range(len(obs)):
+            try:
+                actions[b] = self.cells.act(obs, np.arange(len(obs)) == b)[b]
+            except WeldcellError:
+                actions[b] = np.nan
+                self.cells.reset(np.array([b]))
+        return actions
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Actions (B, N, 2) in [-1, 1] for every cell, from observations (B, N, obs_dim)."""
         try:
-            started = np.flatnonzero(self.env.cells.steps == 0)  # cells whose episode begins now: plan them afresh
-            if started.size:
-                self.cells.reset(started)
+            self._restart_new_episodes()
             return self.cells.act(obs, np.ones(len(obs), bool)).astype(np.float32)
         except Exception as error:  # a scripted policy's own failure: name it, and the way round it
             raise OptionError(

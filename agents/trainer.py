@@ -137,6 +137,12 @@ class _Explorer:
         """Nothing to check: the learner was built for this cell."""
 
 
+def _cloning_targets(expert: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows' demonstrator actions (R, N, act_dim), NaN where it gave none -> (targets with 0 there, (R,) 1.0 where given)."""
+    given = np.isfinite(expert).all(axis=(1, 2))
+    return np.where(given[:, None, None], expert, 0.0).astype(np.float32), given.astype(np.float32)
+
+
 class _Padding:
     """A round's rows into the learner's: identity for one size; over a range, padded to its largest (agents.sizes)."""
 
@@ -525,13 +531,15 @@ class Trainer:
             next_acting = pad.robots((~self.env.welding).astype(np.float32))
             cost = pad.robots(self.env.collision_rewards.astype(np.float32))  # k3 r_c, stored beside r for the contact constraint
             # A demonstration row keeps the demonstrator's own action beside the applied one (the cloning target).
-            # With demo_relabel every row does: the demonstrator's action on the state the actors reached (DAgger).
+            # With demo_relabel every row does: the demonstrator's action on the state the actors reached (DAgger),
+            # NaN in a cell it could not act in (Demonstrator.label), whose row then has no target.
             expert = self._expert if labelled else np.zeros_like(applied)
             if window is None:
+                target, has_target = _cloning_targets(expert[live])
                 self.buffer.add_batch(
                     obs[live], applied[live], reward[live], next_obs[live], terminated[live], truncated[live], acting[live], next_acting[live],
                     None, cost[live],  # a one-step row's horizon: 1
-                    np.full(int(live.sum()), float(labelled), np.float32), expert[live],
+                    has_target if labelled else np.zeros(int(live.sum()), np.float32), target,
                 )  # line 8
             else:  # n-step rows: a step is stored once its n-th successor (or its episode's end) is seen
                 # r and k3 r_c as two channels of one reward: each is summed over the horizon the same way; the
@@ -540,8 +548,9 @@ class Trainer:
                     obs, np.concatenate([applied, expert], axis=-1), np.stack([reward, cost], axis=-1), next_obs, terminated, truncated,
                     acting, next_acting, live,
                 )
+                target, has_target = _cloning_targets(a[..., self.act_dim :])
                 self.buffer.add_batch(o, a[..., : self.act_dim], both[..., 0], o2, term, trunc, act, next_act, h, both[..., 1],
-                                      np.full(len(o), float(labelled), np.float32), a[..., self.act_dim :])
+                                      has_target if labelled else np.zeros(len(o), np.float32), target)
             before = self.env_steps
             self.env_steps += int(live.sum())
             due = self.env_steps // cfg.update_every_steps - before // cfg.update_every_steps
@@ -599,7 +608,7 @@ class Trainer:
         shape = (obs.shape[0], len(self.agents), self.act_dim)
         actions = np.zeros(shape, np.float32)
         if self.config.demo_relabel and not demo_round:  # the demonstrator's label for the same state, not applied (DAgger)
-            self._expert = pad.robots(self.demonstrator.act(obs))
+            self._expert = pad.robots(self.demonstrator.label(obs))
         if not random_rows.all():
             if demo_round:
                 mu = self._expert = pad.robots(self.demonstrator.act(obs))

@@ -459,13 +459,15 @@ def test_relabelled_rows_carry_the_demonstrators_action_on_the_actors_states(tmp
     from agents import demonstrations
 
     labels = []
-    real_act = demonstrations.Demonstrator.act
 
-    def spy(self, obs):
-        labels.append(real_act(self, obs))
-        return labels[-1]
+    def spy(method):
+        def recorded(self, obs):
+            labels.append(method(self, obs))
+            return labels[-1]
+        return recorded
 
-    monkeypatch.setattr(demonstrations.Demonstrator, "act", spy)
+    for name in ("act", "label"):  # demonstration rounds act, the actors' rounds label
+        monkeypatch.setattr(demonstrations.Demonstrator, name, spy(getattr(demonstrations.Demonstrator, name)))
     config = dataclasses.replace(TINY, episodes=3, demo_episodes=1, warmup_episodes=1, demo_policy="greedy", demo_relabel=True,
                                  noise_std_start=0.0, noise_std_end=0.0, eval_every_episodes=0)
     trainer = Trainer(config, scene, TASK, tmp_path / "run", log=quiet)
@@ -481,6 +483,34 @@ def test_relabelled_rows_carry_the_demonstrators_action_on_the_actors_states(tmp
     assert np.abs(labelled).max() > 0.5 and not np.allclose(actors, labelled, atol=1e-3)  # the actors drove, the labels are greedy's
     with pytest.raises(OptionError, match="--demo-relabel True is out of range"):
         dataclasses.replace(TINY, demo_relabel=True, demo_episodes=0)
+
+
+def test_a_state_the_demonstrator_cannot_act_in_leaves_its_row_without_a_target(scene):
+    # The planner refuses to plan from a state where a robot touches an obstacle, which the actors reach: that
+    # cell gets NaN labels and a fresh start of its policy, the other cells their labels; NaN rows store no target.
+    import weldcell
+    from agents.demonstrations import Demonstrator
+    from agents.trainer import _cloning_targets
+    from weldcell.errors import SceneError
+
+    env = weldcell.vector_env(scene, 2, autoreset_mode="disabled", **TASK)
+    obs, _ = env.reset(seed=[0, 1])
+    demonstrator = Demonstrator(env, "greedy")
+    failing, restarts = demonstrator.cells.policies[0], []
+
+    def refuse(observations):
+        raise SceneError("start of robot_0 is within 0.05 m of <geom name='obstacle_0'>")
+
+    failing.act = refuse
+    real_reset = failing.reset
+    failing.reset = lambda view: (restarts.append(view), real_reset(view))
+    labels = demonstrator.label(obs)
+    assert np.isnan(labels[0]).all() and np.isfinite(labels[1]).all() and np.abs(labels[1]).max() > 0.0
+    assert len(restarts) == 2  # the episode's start, then the fresh start after the refusal
+    target, given = _cloning_targets(labels)
+    np.testing.assert_array_equal(given, [0.0, 1.0])
+    np.testing.assert_array_equal(target[0], 0.0)
+    np.testing.assert_array_equal(target[1], labels[1])
 
 
 def test_demonstrations_need_a_scripted_policy_that_welds(tmp_path, scene, monkeypatch):
