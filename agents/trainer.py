@@ -137,9 +137,10 @@ class _Explorer:
         """Nothing to check: the learner was built for this cell."""
 
 
-def _cloning_targets(expert: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rows' demonstrator actions (R, N, act_dim), NaN where it gave none -> (targets with 0 there, (R,) 1.0 where given)."""
-    given = np.isfinite(expert).all(axis=(1, 2))
+def _cloning_targets(expert: np.ndarray, labelled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Rows' demonstrator actions (R, N, act_dim), NaN where it gave none -> (targets with 0 there, (R,) 1.0 where given);
+    rows of a round without labels (``labelled`` False) are given none."""
+    given = np.isfinite(expert).all(axis=(1, 2)) & labelled
     return np.where(given[:, None, None], expert, 0.0).astype(np.float32), given.astype(np.float32)
 
 
@@ -535,11 +536,10 @@ class Trainer:
             # NaN in a cell it could not act in (Demonstrator.label), whose row then has no target.
             expert = self._expert if labelled else np.zeros_like(applied)
             if window is None:
-                target, has_target = _cloning_targets(expert[live])
+                target, has_target = _cloning_targets(expert[live], labelled)
                 self.buffer.add_batch(
                     obs[live], applied[live], reward[live], next_obs[live], terminated[live], truncated[live], acting[live], next_acting[live],
-                    None, cost[live],  # a one-step row's horizon: 1
-                    has_target if labelled else np.zeros(int(live.sum()), np.float32), target,
+                    None, cost[live], has_target, target,  # a one-step row's horizon: 1
                 )  # line 8
             else:  # n-step rows: a step is stored once its n-th successor (or its episode's end) is seen
                 # r and k3 r_c as two channels of one reward: each is summed over the horizon the same way; the
@@ -548,9 +548,9 @@ class Trainer:
                     obs, np.concatenate([applied, expert], axis=-1), np.stack([reward, cost], axis=-1), next_obs, terminated, truncated,
                     acting, next_acting, live,
                 )
-                target, has_target = _cloning_targets(a[..., self.act_dim :])
+                target, has_target = _cloning_targets(a[..., self.act_dim :], labelled)
                 self.buffer.add_batch(o, a[..., : self.act_dim], both[..., 0], o2, term, trunc, act, next_act, h, both[..., 1],
-                                      has_target if labelled else np.zeros(len(o), np.float32), target)
+                                      has_target, target)
             before = self.env_steps
             self.env_steps += int(live.sum())
             due = self.env_steps // cfg.update_every_steps - before // cfg.update_every_steps
