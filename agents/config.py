@@ -175,6 +175,12 @@ class TrainConfig:
     cloning target: demo_bc_weight then pulls the actors towards it where they drive, not only along its own paths
     (DAgger, Ross et al. 2011: labels on the learner's states remove the drift that cloning the expert's states leaves).
     False: only demonstration rows carry a target. Needs demo_episodes > 0."""
+    shield: bool = False
+    """The clearance shield (weldcell/shield.py) filters the actors' forces, noise included, in every training round and
+    evaluation: a free robot never closes on an obstacle or a robot it sees faster than it can stop. The rows store the
+    forces the env applied, so the critics learn the shielded cell; a checkpoint trained with it acts through it
+    (weldcell evaluate and render; --no-shield there for the actors alone). Demonstrations are not filtered. False: the
+    actors' forces as they are (the paper)."""
     demo_policy: str = "planner"
     """The scripted policy of the demo_episodes (weldcell.policies.make_policy): planner (the reference plan's tracker), planner-full-speed (its tracker on the whole bounds), greedy, or fastest: of those three, the one with the higher completion and then the shorter makespan over a few clean episodes of the cell, chosen when the run starts."""
     demo_bc_weight: float = 0.0
@@ -452,7 +458,18 @@ GENERAL = dataclasses.replace(MATD3, arch="entity", num_envs=8, demo_episodes=16
                               episodes=3000, max_minutes=45.0, schedule_over_budget=True, noise_decay_episodes=1500,
                               lr_decay_start=1500, eval_every_episodes=48, eval_episodes=60)
 
-PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3, "general": GENERAL}
+# Fine-tuning a policy on a new cell (weldcell train --scene my_cell.xml --init general: the preset of --init when
+# --preset is not given). The policy already welds, so nothing starts from noise 0.5: the noise is 0.1 from the
+# start. One demonstration episode by the fastest scripted policy on the cell, then its labels on every state the
+# actors reach (DAgger, demo_relabel), cloned at λ_BC 2.0 without the Q-filter, whose fresh critics cannot yet
+# judge the cell: the actors are pulled to the demonstrator's pace while the critics learn the cell, and the clone
+# ends no slower than it. On the fine-tuning cell of docs/results.md ("Fine-tuning in a minute") from the
+# shipped general policy through its clearance shield: solved after 65 s of training beside a 45-min run, and
+# every later policy solved; without the labels the actors followed the fresh critics and fell to 0 % by 107 s.
+FINETUNE = dataclasses.replace(MATD3, demo_episodes=1, demo_relabel=True, demo_bc_weight=2.0, demo_bc_q_filter=False,
+                               noise_std_start=0.1, noise_std_end=0.1)
+
+PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3, "general": GENERAL, "finetune": FINETUNE}
 """Named presets selectable with ``weldcell train --preset``."""
 
 NETWORK_FIELDS = ("algo", "arch", "actor_hidden", "critic_hidden", "entity_width", "entity_heads", "share_weights", "critic_input")
@@ -464,7 +481,7 @@ INIT_OVERRIDES: Mapping[str, Any] = MappingProxyType({
     "demo_every_rounds": 0,
     "demo_bc_weight": 0.0,
 })
-"""What ``--init`` changes in the preset unless the flag is given (docs/learner.md, "Fine-tuning")."""
+"""What ``--init`` changes in a preset other than ``finetune`` unless the flag is given (docs/learner.md, "Fine-tuning")."""
 
 # The task options of the training env only (weldcell.config.TaskConfig fields); the evaluation env,
 # which picks the best checkpoint, and every reported metric use the task as the user gave it.
@@ -521,7 +538,7 @@ MATD3_TRAIN_TASK: Mapping[str, Any] = MappingProxyType({
 })
 
 TRAIN_TASK_OVERRIDES: dict[str, Mapping[str, Any]] = {"paper": MappingProxyType({}), "fast": FAST_TRAIN_TASK, "matd3": MATD3_TRAIN_TASK,
-                                                      "general": MATD3_TRAIN_TASK}
+                                                      "general": MATD3_TRAIN_TASK, "finetune": MATD3_TRAIN_TASK}
 """Each preset's training-only task options. ``weldcell train`` builds the training task from the user's
 task flags and these, for every option the user did not give (an explicit flag wins); the evaluation task
 is the user's task flags alone. The learner itself (``agents.trainer.Trainer``) takes both tasks built."""
@@ -536,6 +553,8 @@ EXECUTION_FIELDS = ("device", "torch_threads")
 """TrainConfig fields that say where a run executes, not what it learns: ``--resume`` may change them, and a study reuses runs that differ in them."""
 
 DEFAULT_PRESET = "matd3"
+INIT_PRESET = "finetune"
+"""The preset of ``weldcell train --init C`` without ``--preset``."""
 
 
 def get_preset(name: str) -> TrainConfig:
@@ -610,7 +629,7 @@ def train_task_options(preset: str, given: dict[str, Any]) -> dict[str, Any]:
 
 
 __all__ = [
-    "TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "GENERAL", "DEFAULT_PRESET", "get_preset",
+    "TrainConfig", "ALGOS", "PRESETS", "PAPER", "FAST", "MATD3", "GENERAL", "FINETUNE", "DEFAULT_PRESET", "INIT_PRESET", "get_preset",
     "TRAIN_TASK_OVERRIDES", "WEIGHT_RELATIVE_TRAIN_TASK", "train_task_options", "weight_factors", "weight_factor_formula",
     "EXECUTION_FIELDS",
 ]

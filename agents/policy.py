@@ -25,6 +25,7 @@ from agents.maddpg import build_actors, resolve_device
 from agents.networks import Actors
 from weldcell.errors import CheckpointError
 from weldcell.observations import observation_size
+from weldcell.shield import ShieldedPolicy
 
 
 class MADDPGPolicy:
@@ -126,11 +127,18 @@ def policy_from_payload(payload: dict[str, Any], device: torch.device | str = "c
     return MADDPGPolicy(actors, payload["agents"], obs_dim, device, source)
 
 
-def load_policy(path: str | os.PathLike, device: str = "auto") -> MADDPGPolicy:
+def trained_with_shield(payload: dict[str, Any]) -> bool:
+    """Whether the checkpoint's run acted through the clearance shield (TrainConfig.shield)."""
+    return bool(payload["config"].get("shield", False))
+
+
+def load_policy(path: str | os.PathLike, device: str = "auto", shield: bool | None = None) -> MADDPGPolicy | ShieldedPolicy:
     """The deterministic actors of a checkpoint (a .pt file or a run folder) as a weldcell Policy.
 
+    ``shield``: act through the clearance shield (weldcell.shield); None: as the run trained (TrainConfig.shield).
     On the CPU this sets torch to one thread for the process (see :func:`policy_from_payload`).
     """
     dev = resolve_device(device)
     payload = load_checkpoint(path, map_location=dev)
-    return policy_from_payload(payload, dev, str(path))
+    policy = policy_from_payload(payload, dev, str(path))
+    return ShieldedPolicy(policy) if (trained_with_shield(payload) if shield is None else shield) else policy

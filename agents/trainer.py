@@ -70,6 +70,7 @@ from weldcell.config import TaskConfig
 from weldcell.errors import CheckpointError, OptionError
 from weldcell.evaluation import evaluate, score, summarize
 from weldcell.generator import parse_layout_range
+from weldcell.shield import ShieldedPolicy, shield_actions
 
 EVAL_SEED = 1_000_000
 """Reset seeds of the evaluations during training (fixed, so scores compare across checkpoints)."""
@@ -625,7 +626,12 @@ class Trainer:
         if random_rows.any():
             uniform = self.noise.rng.uniform(-1.0, 1.0, shape).astype(np.float32)
             actions = np.where(random_rows[:, None, None], uniform, actions)
-        return actions[:, : obs.shape[1]]
+        actions = actions[:, : obs.shape[1]]
+        if self.config.shield and not demo_round:  # the env applies (and the rows store) the shielded forces
+            scenes = self.env.scenes
+            radii = np.array([[r.radius_m for r in scene.robots] for scene in scenes])
+            actions = shield_actions(obs, actions, len(scenes[0].arcs), radii, self.env.config.control_timestep_s).astype(np.float32)
+        return actions
 
     def _round_padding(self) -> _Padding:
         """Over a range of sizes: take this round's env (its size drawn from the round's first episode) and its padding."""
@@ -670,6 +676,8 @@ class Trainer:
         """
         cfg = self.config
         policy = MADDPGPolicy(self.learner.policy_actors, self.agents, self.obs_dim, self.device, "training")
+        if cfg.shield:  # judged as it acts
+            policy = ShieldedPolicy(policy)
         # An interrupt may cut the rollouts short: the evaluation is then redone on resume (pending_eval).
         self.pending_eval = True
         with self._interruptible():

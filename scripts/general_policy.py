@@ -129,6 +129,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--planner-max-arcs", type=int, default=8, help="run the planner's tracker only on cells of at most this many arcs")
     parser.add_argument("--out", type=Path, default=Path("runs/general_eval"))
     parser.add_argument("--docs", type=Path, default=None, help="write the markdown table here too")
+    parser.add_argument("--no-shield", dest="shield", action="store_false",
+                        help="judge the actors alone, without the clearance shield (weldcell/shield.py)")
+    parser.add_argument("--shield-margin-m", type=float, default=None, help="the shield's gap (default: ShieldConfig's)")
+    parser.add_argument("--shield-brake-accel", type=float, default=None, help="the shield's braking (default: ShieldConfig's)")
     args = parser.parse_args(argv)
 
     from agents.policy import load_policy
@@ -136,6 +140,11 @@ def main(argv: list[str] | None = None) -> int:
 
     checkpoint = str(checkpoint_path(args.checkpoint))
     policy = load_policy(checkpoint, device="cpu")
+    if args.shield:
+        from weldcell.shield import ShieldConfig, ShieldedPolicy
+
+        given = {"margin_m": args.shield_margin_m, "brake_accel": args.shield_brake_accel}
+        policy = ShieldedPolicy(policy, ShieldConfig(**{k: v for k, v in given.items() if v is not None}))
     args.out.mkdir(parents=True, exist_ok=True)
     zero = zero_shot(policy, args.layouts, args.planner_max_arcs) if args.part in ("zero-shot", "all") else []
     tuned = finetune(checkpoint, args.out) if args.part in ("finetune", "all") else []

@@ -179,13 +179,20 @@ def test_a_run_started_from_another_runs_networks_begins_with_its_policy_on_a_ce
     trainer.close()
     with pytest.raises(CheckpointError, match=r"--init source.pt: its networks have entity_width 8 \(this run: 16\)"):
         Trainer(dataclasses.replace(ENTITY, entity_width=16), "random:3,4,0", task, tmp_path / "wide", init=payload, log=lambda _: None)
-    # The CLI takes the checkpoint's network options and turns demonstrations off; a contradicting flag is refused.
-    code = main(["train", "--scene", "random:2,2,0", "--init", str(source.latest_checkpoint), "--episodes", "1", "--warmup-episodes", "1",
-                 "--eval-every-episodes", "1", "--eval-episodes", "1", "--task-time-limit-steps", "10", "--out", str(tmp_path / "cli"), "--no-progress"])
+    # The CLI takes the checkpoint's network options and the finetune preset (one demonstration, then the
+    # demonstrator's labels cloned); with another preset demonstrations are off; a contradicting flag is refused.
+    short = ["--episodes", "1", "--warmup-episodes", "1", "--eval-every-episodes", "1", "--eval-episodes", "1", "--task-time-limit-steps", "10",
+             "--no-progress"]
+    code = main(["train", "--scene", "random:2,2,0", "--init", str(source.latest_checkpoint), "--out", str(tmp_path / "cli"), *short])
     assert code == 0
     saved = json.loads((tmp_path / "cli" / "config.json").read_text())
-    assert saved["train"]["arch"] == "entity" and saved["train"]["entity_width"] == 8 and saved["train"]["demo_episodes"] == 0
-    assert saved["init"] == str(source.latest_checkpoint)
+    assert saved["train"]["arch"] == "entity" and saved["train"]["entity_width"] == 8 and saved["init"] == str(source.latest_checkpoint)
+    assert saved["preset"] == "finetune" and saved["train"]["demo_episodes"] == 1 and saved["train"]["demo_relabel"] is True
+    assert saved["train"]["shield"] is False  # the source acted without the shield
+    code = main(["train", "--scene", "random:2,2,0", "--init", str(source.latest_checkpoint), "--preset", "matd3", "--out", str(tmp_path / "m"), *short])
+    assert code == 0
+    saved = json.loads((tmp_path / "m" / "config.json").read_text())
+    assert saved["preset"] == "matd3" and saved["train"]["demo_episodes"] == 0 and saved["train"]["demo_bc_weight"] == 0.0
     assert main(["train", "--scene", "random:2,2,0", "--init", str(source.latest_checkpoint), "--arch", "mlp", "--episodes", "1",
                  "--out", str(tmp_path / "refused"), "--no-progress"]) == 2
     assert "its networks have arch entity (this run: mlp)" in capsys.readouterr().err

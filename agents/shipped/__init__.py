@@ -17,6 +17,9 @@ from weldcell.errors import CheckpointError
 HERE = Path(__file__).resolve().parent
 SHIPPED = ("general",)
 """The names of the shipped policies."""
+SHIELDED = ("general",)
+"""The shipped policies that act through the clearance shield by default (weldcell/shield.py; ``--no-shield`` for the
+actors alone): ``general`` grazes obstacles in most episodes without it (docs/results.md, "A clearance shield")."""
 
 
 def checkpoint_path(name_or_path: str | os.PathLike) -> Path:

@@ -67,6 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", type=Path, default=None, metavar="FILE", help="JSON output (default: beside the checkpoint, or runs/eval/)")
     parser.add_argument("--device", default="auto", help="torch device for a checkpoint: auto, cpu, cuda (default: auto)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_shield_flag(parser)
     parser.set_defaults(func=run, _task_fields=add_task_flags(parser, note="default: the checkpoint's, else"))
 
 
@@ -77,27 +78,46 @@ def policy_names() -> tuple[str, ...]:
     return (*SCRIPTED_POLICIES, *SHIPPED)
 
 
-def load_any_policy(checkpoint: Path | None, policy: str | None, device: str = "auto", seed: int = 0) -> tuple[Any, str, dict[str, Any], str]:
+def add_shield_flag(parser: argparse.ArgumentParser) -> None:
+    """``--shield`` / ``--no-shield``: the clearance shield (weldcell/shield.py) on the policy's forces."""
+    parser.add_argument(
+        "--shield", action=argparse.BooleanOptionalAction, default=None,
+        help="act through the clearance shield, which keeps free robots from closing on obstacles and robots faster "
+        "than they can stop (weldcell/shield.py); default: on for the shipped general policy and for checkpoints "
+        "trained with it, off otherwise. --no-shield shows the actors alone",
+    )
+
+
+def load_any_policy(checkpoint: Path | None, policy: str | None, device: str = "auto", seed: int = 0,
+                    shield: bool | None = None) -> tuple[Any, str, dict[str, Any], str]:
     """(policy, label, task options, scene) of a checkpoint, a shipped policy (``general``) or a scripted policy by name.
 
     A shipped policy is a checkpoint inside the package; its default scene is ``paper`` (its training
-    scene is a distribution of generated layouts)."""
-    from agents.shipped import SHIPPED, checkpoint_path
+    scene is a distribution of generated layouts), and it acts through the clearance shield unless ``shield``
+    is False (agents.shipped.SHIELDED). A checkpoint acts through it as its run trained (TrainConfig.shield),
+    a scripted policy only when ``shield`` is True."""
+    from agents.shipped import SHIELDED, SHIPPED, checkpoint_path
+    from weldcell.shield import ShieldedPolicy
 
     if policy in SHIPPED:
-        loaded, _, task, _ = load_any_policy(checkpoint_path(policy), None, device, seed)
-        return loaded, policy, task, "paper"
+        wanted = (policy in SHIELDED) if shield is None else shield
+        loaded, _, task, _ = load_any_policy(checkpoint_path(policy), None, device, seed, wanted)
+        return loaded, policy + (" (shielded)" if wanted else ""), task, "paper"
     if checkpoint is not None:
         from agents.checkpoint import load_checkpoint
         from agents.maddpg import resolve_device
-        from agents.policy import policy_from_payload
+        from agents.policy import policy_from_payload, trained_with_shield
 
         dev = resolve_device(device)
         payload = load_checkpoint(checkpoint, map_location=dev)
-        return policy_from_payload(payload, dev, str(checkpoint)), str(checkpoint), dict(payload["task"]), str(payload["scene"])
+        loaded = policy_from_payload(payload, dev, str(checkpoint))
+        wanted = trained_with_shield(payload) if shield is None else shield
+        label = str(checkpoint) + (" (shielded)" if wanted else "")
+        return (ShieldedPolicy(loaded) if wanted else loaded), label, dict(payload["task"]), str(payload["scene"])
     from weldcell.policies import make_policy
 
-    return make_policy(policy, seed=seed), str(policy), {}, "paper"
+    scripted = make_policy(policy, seed=seed)
+    return (ShieldedPolicy(scripted), f"{policy} (shielded)", {}, "paper") if shield else (scripted, str(policy), {}, "paper")
 
 
 def default_output(checkpoint: Path | None, policy: str | None, scene: str) -> Path:
@@ -124,11 +144,13 @@ def run_evaluation(
     ratio_max_arcs: int = RATIO_MAX_ARCS,
     num_envs: int = 1,
     layout_seeds: list[int] | None = None,
+    shield: bool | None = None,
 ):
     """Evaluate a checkpoint or a scripted policy; returns the :class:`weldcell.evaluation.Evaluation`.
 
     ``layout_seeds``: for a ``random:N,M,K`` scene, episode k's layout is generated from seed
-    ``layout_seeds[k % len(layout_seeds)]``."""
+    ``layout_seeds[k % len(layout_seeds)]``. ``shield``: the clearance shield on or off (None: the policy's
+    default, :func:`load_any_policy`)."""
     import weldcell
     from weldcell.evaluation import evaluate
 
@@ -136,7 +158,7 @@ def run_evaluation(
         raise OptionError(f"--episodes {episodes}: evaluate at least 1 episode")
     if num_envs < 1:
         raise OptionError(f"--num-envs {num_envs}: run at least 1 cell")
-    agent, label, task, default_scene = load_any_policy(checkpoint, policy, device, seed)
+    agent, label, task, default_scene = load_any_policy(checkpoint, policy, device, seed, shield)
     task.update(task_overrides or {})
     scene = scene or default_scene
     env = weldcell.parallel_env(scene, **task)
@@ -212,6 +234,7 @@ def run(args: argparse.Namespace) -> int:
             ratio_max_arcs=args.ratio_max_arcs,
             num_envs=args.num_envs,
             layout_seeds=args.layout_seeds,
+            shield=args.shield,
         )
         if len(scenes) > 1:
             evaluation.policy = f"{evaluation.policy} on {scene}"  # the comparison table's row: one per size

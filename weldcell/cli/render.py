@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from weldcell.errors import OptionError
-from weldcell.cli.evaluate import policy_names
+from weldcell.cli.evaluate import add_shield_flag, policy_names
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -45,6 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--hold", type=float, default=1.0, help="seconds to hold the final frame (default: %(default)s)")
     parser.add_argument("--no-overlay", action="store_true", help="no step counter, arcs count or legend on the frames")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_shield_flag(parser)
     from weldcell.cli.options import add_task_flags
 
     parser.set_defaults(func=run, _task_fields=add_task_flags(parser, note="default: the checkpoint's, else"))
@@ -58,7 +59,7 @@ def _policy(args: argparse.Namespace):
     if args.checkpoint is not None and args.policy is not None:
         raise OptionError(f"--policy {args.policy} and --checkpoint {args.checkpoint}: give one of the two")
     name = None if args.checkpoint is not None else args.policy or "greedy"
-    policy, label, task, scene = load_any_policy(args.checkpoint, name, args.device, args.seed)
+    policy, label, task, scene = load_any_policy(args.checkpoint, name, args.device, args.seed, args.shield)
     task.update(task_options_from_args(args, args._task_fields))
     label = f"checkpoint {label}" if args.checkpoint is not None else f"{label} policy"
     return policy, label, args.scene or scene, task

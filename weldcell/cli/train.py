@@ -90,7 +90,9 @@ def add_train_arguments(parser: argparse.ArgumentParser, default_out: str = "run
     parser.add_argument(
         "--init", default=None, metavar="C",
         help="start the networks from a checkpoint (.pt or run folder) or from general, the shipped policy for any cell: "
-        "its network options (algo, arch, widths) are taken, and demonstrations are off unless --demo-episodes is given",
+        "its network options (algo, arch, widths) are taken, the preset is finetune unless --preset is given (the fastest "
+        "scripted policy's labels cloned, noise 0.1; with another preset demonstrations are off unless --demo-episodes is "
+        "given), and a policy that acts through the clearance shield trains through it (--no-shield: without)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     group = parser.add_argument_group(f"learner options (agents.config.TrainConfig; shown: the {DEFAULT_PRESET} preset)")
@@ -117,23 +119,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def resolve_preset(args: argparse.Namespace) -> str:
-    """``--preset`` as given; without it, the preset of ``--algo`` (matd3 -> matd3, maddpg -> fast) or the default one. Sets ``args.preset``."""
-    from agents.config import DEFAULT_PRESET
+    """``--preset`` as given; without it, ``finetune`` with ``--init``, else the preset of ``--algo`` (matd3 -> matd3,
+    maddpg -> fast) or the default one. Sets ``args.preset``."""
+    from agents.config import DEFAULT_PRESET, INIT_PRESET
 
     if args.preset is None:
-        args.preset = _ALGO_PRESETS.get(getattr(args, "algo", None), DEFAULT_PRESET)
+        args.preset = INIT_PRESET if getattr(args, "init", None) else _ALGO_PRESETS.get(getattr(args, "algo", None), DEFAULT_PRESET)
     return args.preset
 
 
 def build_train_config(args: argparse.Namespace, init: dict | None = None):
     """The preset with the flags given; with ``init`` (a loaded ``--init`` checkpoint) its network fields and
-    ``agents.config.INIT_OVERRIDES`` under the flags (a network flag that contradicts the checkpoint is refused later)."""
-    from agents.config import INIT_OVERRIDES, NETWORK_FIELDS, TrainConfig, get_preset
+    ``agents.config.INIT_OVERRIDES`` under the flags (a network flag that contradicts the checkpoint is refused later).
+    A policy that acts through the clearance shield (trained with it, or shipped shielded) goes on with it: its actors
+    never learnt to keep clear alone."""
+    from agents.config import INIT_OVERRIDES, INIT_PRESET, NETWORK_FIELDS, TrainConfig, get_preset
+    from agents.shipped import SHIELDED
 
-    base = get_preset(resolve_preset(args))
+    preset = resolve_preset(args)
+    base = get_preset(preset)
     if init is not None:
         theirs = TrainConfig.from_dict(init["config"])
-        base = dataclasses.replace(base, **INIT_OVERRIDES, **{k: getattr(theirs, k) for k in NETWORK_FIELDS})
+        shield = theirs.shield or str(getattr(args, "init", "")) in SHIELDED
+        overrides = {} if preset == INIT_PRESET else dict(INIT_OVERRIDES)  # finetune is made for a policy that welds
+        base = dataclasses.replace(base, **overrides, shield=shield, **{k: getattr(theirs, k) for k in NETWORK_FIELDS})
     overrides = given_flags(args, args._train_fields)
     try:
         return dataclasses.replace(base, **overrides)
