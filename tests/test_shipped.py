@@ -63,5 +63,8 @@ def test_fine_tuning_from_the_general_policy_trains_through_its_shield(tmp_path,
     assert main(["train", *short, "--out", str(tmp_path / "tuned")]) == 0, capsys.readouterr().err
     saved = json.loads((tmp_path / "tuned" / "config.json").read_text())
     assert saved["preset"] == "finetune" and saved["train"]["shield"] is True and saved["train"]["arch"] == "entity"
+    by_file = [str(shipped_path("general")) if a == "general" else a for a in short]  # the shipped file named by its path
+    assert main(["train", *by_file, "--out", str(tmp_path / "by_file")]) == 0, capsys.readouterr().err
+    assert json.loads((tmp_path / "by_file" / "config.json").read_text())["train"]["shield"] is True
     assert main(["train", *short, "--no-shield", "--out", str(tmp_path / "bare")]) == 0, capsys.readouterr().err
     assert json.loads((tmp_path / "bare" / "config.json").read_text())["train"]["shield"] is False

@@ -35,3 +35,11 @@ def shipped_path(name: str) -> Path:
     if not path.is_file():
         raise CheckpointError(f"{path}: the shipped policy {name!r} is missing from this install; reinstall weldcell (pip install -e .)")
     return path
+
+
+def acts_shielded(name_or_path: str | os.PathLike) -> bool:
+    """Whether ``name_or_path`` is a shipped policy that acts through the clearance shield, by name or by its file."""
+    if str(name_or_path) in SHIELDED:
+        return True
+    path = Path(name_or_path).resolve()
+    return any(path == (HERE / f"{name}.pt").resolve() for name in SHIELDED)

@@ -134,13 +134,13 @@ def build_train_config(args: argparse.Namespace, init: dict | None = None):
     A policy that acts through the clearance shield (trained with it, or shipped shielded) goes on with it: its actors
     never learnt to keep clear alone."""
     from agents.config import INIT_OVERRIDES, INIT_PRESET, NETWORK_FIELDS, TrainConfig, get_preset
-    from agents.shipped import SHIELDED
+    from agents.shipped import acts_shielded
 
     preset = resolve_preset(args)
     base = get_preset(preset)
     if init is not None:
         theirs = TrainConfig.from_dict(init["config"])
-        shield = theirs.shield or str(getattr(args, "init", "")) in SHIELDED
+        shield = theirs.shield or acts_shielded(getattr(args, "init", "") or "")
         overrides = {} if preset == INIT_PRESET else dict(INIT_OVERRIDES)  # finetune is made for a policy that welds
         base = dataclasses.replace(base, **overrides, shield=shield, **{k: getattr(theirs, k) for k in NETWORK_FIELDS})
     overrides = given_flags(args, args._train_fields)
