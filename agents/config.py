@@ -462,12 +462,15 @@ GENERAL = dataclasses.replace(MATD3, arch="entity", num_envs=8, demo_episodes=16
 # --preset is not given). The policy already welds, so nothing starts from noise 0.5: the noise is 0.1 from the
 # start. One demonstration episode by the fastest scripted policy on the cell, then its labels on every state the
 # actors reach (DAgger, demo_relabel), cloned at λ_BC 2.0 without the Q-filter, whose fresh critics cannot yet
-# judge the cell: the actors are pulled to the demonstrator's pace while the critics learn the cell, and the clone
-# ends no slower than it. On the fine-tuning cell of docs/results.md ("Fine-tuning in a minute") from the
-# shipped general policy through its clearance shield: solved after 65 s of training beside a 45-min run, and
-# every later policy solved; without the labels the actors followed the fresh critics and fell to 0 % by 107 s.
+# judge the cell: the actors are pulled to the demonstrator's pace while the critics learn the cell. From the
+# shipped general policy through its clearance shield, on the fine-tuning cell of docs/results.md ("Fine-tuning in
+# a minute or two"), 5 seeds of 2 min: solved after 50.5-74.3 s of training in 4 (median over the 5: 53.7 s; from
+# scratch 207 s), every later policy of those solved; one seed stayed clean but 1-7 % slower than greedy. Without
+# the labels the actors followed the fresh critics and fell to 1 % by 107 s.
+# One torch thread: the entity networks' products at batch 128 are small, and a second thread only waits beside
+# MuJoCo's (26.6 updates/s with one, 15.4 with two, on this 2-core machine; the same run otherwise).
 FINETUNE = dataclasses.replace(MATD3, demo_episodes=1, demo_relabel=True, demo_bc_weight=2.0, demo_bc_q_filter=False,
-                               noise_std_start=0.1, noise_std_end=0.1)
+                               noise_std_start=0.1, noise_std_end=0.1, torch_threads=1)
 
 PRESETS: dict[str, TrainConfig] = {"paper": PAPER, "fast": FAST, "matd3": MATD3, "general": GENERAL, "finetune": FINETUNE}
 """Named presets selectable with ``weldcell train --preset``."""

@@ -12,8 +12,11 @@
   obstacles), and 6x12x4, beyond the training range (its planner is not run: ``--planner-max-arcs``).
 
 ``finetune``: a new cell (``random:3,5,2`` from held-out layout seed 777 written to XML), trained from the
-policy (``--init``, a 2-minute budget) and from scratch (the default preset, 10 minutes), every evaluation's
-policy kept and judged afterwards by the solved rule: time to solve of each.
+policy (``--init``: the ``finetune`` preset, a 2-minute budget) and from scratch (the default preset, 10
+minutes), every evaluation's policy kept and judged afterwards by the solved rule: time to solve of each.
+
+The policy acts through the clearance shield (weldcell/shield.py) as ``weldcell evaluate`` would run it (on for
+the shipped ``general``); ``--no-shield`` judges the actors alone.
 
 Writes ``OUT/general.json`` and a markdown table (``OUT/general.md``, or ``--docs``).
 """
@@ -129,27 +132,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--planner-max-arcs", type=int, default=8, help="run the planner's tracker only on cells of at most this many arcs")
     parser.add_argument("--out", type=Path, default=Path("runs/general_eval"))
     parser.add_argument("--docs", type=Path, default=None, help="write the markdown table here too")
-    parser.add_argument("--no-shield", dest="shield", action="store_false",
-                        help="judge the actors alone, without the clearance shield (weldcell/shield.py)")
-    parser.add_argument("--shield-margin-m", type=float, default=None, help="the shield's gap (default: ShieldConfig's)")
-    parser.add_argument("--shield-brake-accel", type=float, default=None, help="the shield's braking (default: ShieldConfig's)")
+    parser.add_argument("--shield", action=argparse.BooleanOptionalAction, default=None,
+                        help="act through the clearance shield (weldcell/shield.py); default: as weldcell evaluate does, on for the "
+                        "shipped general policy and for checkpoints trained with it")
     args = parser.parse_args(argv)
 
     from agents.policy import load_policy
-    from agents.shipped import checkpoint_path
+    from agents.shipped import acts_shielded, checkpoint_path
+    from weldcell.shield import ShieldedPolicy
 
     checkpoint = str(checkpoint_path(args.checkpoint))
-    policy = load_policy(checkpoint, device="cpu")
-    if args.shield:
-        from weldcell.shield import ShieldConfig, ShieldedPolicy
-
-        given = {"margin_m": args.shield_margin_m, "brake_accel": args.shield_brake_accel}
-        policy = ShieldedPolicy(policy, ShieldConfig(**{k: v for k, v in given.items() if v is not None}))
+    shield = True if args.shield is None and acts_shielded(args.checkpoint) else args.shield  # None: as the run trained
+    policy = load_policy(checkpoint, device="cpu", shield=shield)
     args.out.mkdir(parents=True, exist_ok=True)
     zero = zero_shot(policy, args.layouts, args.planner_max_arcs) if args.part in ("zero-shot", "all") else []
     tuned = finetune(checkpoint, args.out) if args.part in ("finetune", "all") else []
-    (args.out / "general.json").write_text(json.dumps({"checkpoint": checkpoint, "zero_shot": zero, "finetune": tuned}, indent=2) + "\n")
-    table = markdown(zero, tuned, args.checkpoint)
+    shielded = isinstance(policy, ShieldedPolicy)
+    (args.out / "general.json").write_text(json.dumps({"checkpoint": checkpoint, "shield": shielded, "zero_shot": zero, "finetune": tuned},
+                                                      indent=2) + "\n")
+    table = markdown(zero, tuned, args.checkpoint + (" through the clearance shield" if shielded else ""))
     for path in filter(None, (args.out / "general.md", args.docs)):
         path.write_text(table)
     print(table)
