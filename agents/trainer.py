@@ -327,7 +327,7 @@ class Trainer:
             self.learner.load_networks(payload["learner"])
         except (RuntimeError, KeyError) as exc:
             raise CheckpointError(f"--init {source}: its weights do not fit its own config ({type(exc).__name__}); the file is inconsistent") from None
-        self.log(f"init: the networks start from {source}")
+        self.log(f"init: the networks start from {source}" + (f", with the {self.preset} preset" if self.preset else ""))
 
     def close(self) -> None:
         """Release the run folder (its lock); the trainer can still be read, and train() takes it again."""
@@ -363,6 +363,9 @@ class Trainer:
         start_time, start_steps, start_updates = time.perf_counter(), self.env_steps, self.learner.updates
         self._session_start = start_time
         interrupted = budget_reached = False
+        if cfg.shield:
+            self.log("shield: the actors' forces pass the clearance shield (weldcell/shield.py) in every round and evaluation "
+                     "(--no-shield: without)")
         if cfg.demo_every_rounds > 0:
             self.log(f"demonstrations: after episode {cfg.demo_episodes}, one round of {self.num_envs} episodes in every {cfg.demo_every_rounds} too")
         if self.episode < cfg.demo_episodes:
