@@ -127,9 +127,13 @@ def policy_from_payload(payload: dict[str, Any], device: torch.device | str = "c
     return MADDPGPolicy(actors, payload["agents"], obs_dim, device, source)
 
 
-def trained_with_shield(payload: dict[str, Any]) -> bool:
-    """Whether the checkpoint's run acted through the clearance shield (TrainConfig.shield)."""
-    return bool(payload["config"].get("shield", False))
+def acting_policy(payload: dict[str, Any], device: torch.device | str = "cpu", source: str = "",
+                  shield: bool | None = None) -> MADDPGPolicy | ShieldedPolicy:
+    """:func:`policy_from_payload`, through the clearance shield (weldcell.shield) when ``shield`` says so; None: as the
+    run trained (TrainConfig.shield)."""
+    policy = policy_from_payload(payload, device, source)
+    wanted = bool(payload["config"].get("shield", False)) if shield is None else shield
+    return ShieldedPolicy(policy) if wanted else policy
 
 
 def load_policy(path: str | os.PathLike, device: str = "auto", shield: bool | None = None) -> MADDPGPolicy | ShieldedPolicy:
@@ -139,6 +143,4 @@ def load_policy(path: str | os.PathLike, device: str = "auto", shield: bool | No
     On the CPU this sets torch to one thread for the process (see :func:`policy_from_payload`).
     """
     dev = resolve_device(device)
-    payload = load_checkpoint(path, map_location=dev)
-    policy = policy_from_payload(payload, dev, str(path))
-    return ShieldedPolicy(policy) if (trained_with_shield(payload) if shield is None else shield) else policy
+    return acting_policy(load_checkpoint(path, map_location=dev), dev, str(path), shield)

@@ -631,9 +631,8 @@ class Trainer:
             actions = np.where(random_rows[:, None, None], uniform, actions)
         actions = actions[:, : obs.shape[1]]
         if self.config.shield and not demo_round:  # the env applies (and the rows store) the shielded forces
-            scenes = self.env.scenes
-            radii = np.array([[r.radius_m for r in scene.robots] for scene in scenes])
-            actions = shield_actions(obs, actions, len(scenes[0].arcs), radii, self.env.config.control_timestep_s).astype(np.float32)
+            actions = shield_actions(obs, actions, len(self.env.scenes[0].arcs), self.env.cells.robot_radii,
+                                     self.env.config.control_timestep_s).astype(np.float32)
         return actions
 
     def _round_padding(self) -> _Padding:

@@ -1,4 +1,4 @@
-"""Shared test helpers: a self-contained scene writer (no includes), as a user would write one."""
+"""Shared test helpers: a self-contained scene writer (no includes), as a user would write one, and a rollout that counts contacts."""
 
 from __future__ import annotations
 
@@ -67,3 +67,18 @@ def _ieee_floats_after_each_test():
 
     if "torch" in sys.modules:
         sys.modules["torch"].set_flush_denormal(False)
+
+
+def rollout(scene, policy, seed: int = 0, **task_options):
+    """One episode of ``policy`` in the PettingZoo env of ``scene`` -> (the env at its end, control steps in which any
+    robot touched an obstacle or another robot)."""
+    import weldcell
+
+    env = weldcell.parallel_env(str(scene), **task_options)
+    obs, _ = env.reset(seed=seed)
+    policy.reset(env)
+    contacts = 0
+    while env.agents:
+        obs, _, _, _, info = env.step(policy.act(obs))
+        contacts += any(i["obstacle_collision"] or i["robot_collision"] for i in info.values())
+    return env, contacts

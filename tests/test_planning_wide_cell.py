@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import weldcell
+from conftest import rollout
 from weldcell.planning import plan_scene
 from weldcell.planning.draw import draw_plan
 from weldcell.planning.tracking import PlannerPolicy
@@ -38,17 +39,6 @@ def wide_cell_xml(robot_c=(0.5, 0.8), arc_3=((1.85, 0.5), (1.85, 0.85)), extra_o
         f'<mujoco><option timestep="0.01" gravity="0 0 0"/><worldbody>{WALLS}{bodies}{geoms}{sites}</worldbody>'
         f"<actuator>{motors}</actuator></mujoco>"
     )
-
-
-def rollout(path, policy):
-    env = weldcell.parallel_env(path)
-    obs, _ = env.reset(seed=0)
-    policy.reset(env)
-    contacts = 0
-    while env.agents:
-        obs, _, _, _, info = env.step(policy.act(obs))
-        contacts += any(i["obstacle_collision"] or i["robot_collision"] for i in info.values())
-    return env, contacts
 
 
 @pytest.mark.parametrize("name", ["planner", "greedy"])

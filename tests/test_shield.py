@@ -95,14 +95,9 @@ def test_the_planner_through_the_shield_still_welds_at_its_pace():
 
 
 def test_the_single_env_path_filters_like_the_batched_one():
-    env = weldcell.parallel_env("paper", start_jitter_m=0.05)
-    policy = ShieldedPolicy(make_policy("random", seed=3))
-    obs, _ = env.reset(seed=0)
-    policy.reset(env)
-    touched = 0
-    while env.agents:
-        obs, _, _, _, info = env.step(policy.act(obs))
-        touched += any(i["obstacle_collision"] or i["robot_collision"] for i in info.values())
+    from conftest import rollout
+
+    _, touched = rollout("paper", ShieldedPolicy(make_policy("random", seed=3)), start_jitter_m=0.05)
     assert touched == 0
 
 

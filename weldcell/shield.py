@@ -53,10 +53,12 @@ class ShieldConfig:
     which cannot steer, is left to the free robot."""
 
     def __post_init__(self) -> None:
-        for name, ok in (("margin_m", self.margin_m >= 0), ("brake_accel", 0 < self.brake_accel <= 1), ("slide", 0 <= self.slide <= 1)):
+        rules = {"margin_m": (">= 0", lambda x: x >= 0), "brake_accel": ("in (0, 1]", lambda x: 0 < x <= 1),
+                 "slide": ("in [0, 1]", lambda x: 0 <= x <= 1)}
+        for name, (rule, ok) in rules.items():
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and ok):
-                raise OptionError(f"ShieldConfig.{name}={value!r}: must be {'>= 0' if name == 'margin_m' else 'in (0, 1]' if name == 'brake_accel' else 'in [0, 1]'}")
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and ok(value)):
+                raise OptionError(f"ShieldConfig.{name}={value!r}: must be {rule}")
 
 
 def shield_actions(

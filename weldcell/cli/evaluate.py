@@ -96,24 +96,23 @@ def load_any_policy(checkpoint: Path | None, policy: str | None, device: str = "
     scene is a distribution of generated layouts), and it acts through the clearance shield unless ``shield``
     is False (agents.shipped.SHIELDED). A checkpoint acts through it as its run trained (TrainConfig.shield),
     a scripted policy only when ``shield`` is True."""
-    from agents.shipped import SHIELDED, SHIPPED, checkpoint_path
+    from agents.shipped import SHIPPED, acts_shielded, checkpoint_path
     from weldcell.shield import ShieldedPolicy
 
     if policy in SHIPPED:
-        wanted = (policy in SHIELDED) if shield is None else shield
+        wanted = acts_shielded(policy) if shield is None else shield
         loaded, _, task, _ = load_any_policy(checkpoint_path(policy), None, device, seed, wanted)
         return loaded, policy + (" (shielded)" if wanted else ""), task, "paper"
     if checkpoint is not None:
         from agents.checkpoint import load_checkpoint
         from agents.maddpg import resolve_device
-        from agents.policy import policy_from_payload, trained_with_shield
+        from agents.policy import acting_policy
 
         dev = resolve_device(device)
         payload = load_checkpoint(checkpoint, map_location=dev)
-        loaded = policy_from_payload(payload, dev, str(checkpoint))
-        wanted = trained_with_shield(payload) if shield is None else shield
-        label = str(checkpoint) + (" (shielded)" if wanted else "")
-        return (ShieldedPolicy(loaded) if wanted else loaded), label, dict(payload["task"]), str(payload["scene"])
+        loaded = acting_policy(payload, dev, str(checkpoint), shield)
+        label = str(checkpoint) + (" (shielded)" if isinstance(loaded, ShieldedPolicy) else "")
+        return loaded, label, dict(payload["task"]), str(payload["scene"])
     from weldcell.policies import make_policy
 
     scripted = make_policy(policy, seed=seed)
